@@ -1,54 +1,92 @@
 # yaml-language-server: $schema=dataflow.schema.json
 #
-# The runtime's example graph: a timer, fan-out, a fan-in joined with `all`, a latched
-# parameter, a feedback loop (Newton's square root) and a sink.
+# DALL-E-Bot's pipeline on the embedded default: a synthetic scene as the camera, classical
+# perception, the procedural offline generator, and the plan and report written to `out/`.
 #
-#   tick ──n──► square ──squared──► sum ──total──► newton ◄──retry (feedback)── converged ──root──► print
-#     └───n──► scale ──scaled─────┘                  └──────estimate─────────────►┘
-#   gain ──value (latched)──► scale
-name: basics
-seed: 7
+#   camera ─► segment ─► describe ─► prompt ─► imagine ─► select ─► pose ─► layout ─► project ─► plan ─► report
+#                                                 ▲          │
+#                                                 └─resample─┘ (feedback: another batch)
+name: dallebot
+seed: 1
 nodes:
-  - id: tick
-    operator: counter
-    source: { timer: { period: 10ms, count: 20 } }
-
-  - id: gain
-    operator: constant
+  - id: camera
+    operator: camera
     source: once
-    params: { value: 2.5 }
+    params: { backend: synthetic, seed: 3, kind: dining }
 
-  - id: square
-    operator: square
+  - id: segment
+    operator: segment
     inputs:
-      n: { from: tick/n }
+      rgb: { from: camera/rgb }
 
-  - id: scale
-    operator: scale
+  - id: describe
+    operator: describe
     inputs:
-      n: { from: tick/n }
-      gain: { from: gain/value, trigger: latched }
-    params: { offset: 1 }
+      objects: { from: segment/objects }
+      rgb: { from: camera/rgb, trigger: latched }
 
-  - id: sum
-    operator: sum
+  - id: prompt
+    operator: prompt
     inputs:
-      a: { from: square/squared, trigger: all }
-      b: { from: scale/scaled, trigger: all }
+      described: { from: describe/described }
 
-  - id: newton
-    operator: newton
+  - id: imagine
+    operator: imagine
     inputs:
-      value: { from: sum/total }
-      retry: { from: converged/retry, feedback: true, max_iterations: 32 }
+      prompted: { from: prompt/prompted }
+      rgb: { from: camera/rgb, trigger: latched }
+      described: { from: describe/described, trigger: latched }
+      info: { from: camera/info, trigger: latched }
+      resample: { from: select/resample, feedback: true, max_iterations: 4 }
+    params: { count: 4 }
 
-  - id: converged
-    operator: converged
+  - id: select
+    operator: select
     inputs:
-      estimate: { from: newton/estimate }
-    params: { tolerance: 1e-12 }
+      candidates: { from: imagine/candidates }
+      described: { from: describe/described, trigger: latched }
+      rgb: { from: camera/rgb, trigger: latched }
+    params: { attempts: 3 }
 
-  - id: print
-    operator: log
+  - id: pose
+    operator: pose
     inputs:
-      value: { from: converged/root }
+      selected: { from: select/selected }
+      rgb: { from: camera/rgb, trigger: latched }
+      described: { from: describe/described, trigger: latched }
+
+  - id: layout
+    operator: layout
+    inputs:
+      transforms: { from: pose/transforms }
+      described: { from: describe/described, trigger: latched }
+
+  - id: project
+    operator: project
+    inputs:
+      layout: { from: layout/layout }
+      depth: { from: camera/depth, trigger: latched }
+      info: { from: camera/info, trigger: latched }
+      described: { from: describe/described, trigger: latched }
+
+  - id: plan
+    operator: plan
+    inputs:
+      projected: { from: project/projected }
+      layout: { from: layout/layout, trigger: latched }
+      described: { from: describe/described, trigger: latched }
+      selected: { from: select/selected, trigger: latched }
+
+  - id: report
+    operator: report
+    inputs:
+      plan: { from: plan/plan }
+      rgb: { from: camera/rgb, trigger: latched }
+      info: { from: camera/info, trigger: latched }
+      described: { from: describe/described, trigger: latched }
+      prompted: { from: prompt/prompted, trigger: latched }
+      candidates: { from: imagine/candidates, trigger: latched }
+      selected: { from: select/selected, trigger: latched }
+      transforms: { from: pose/transforms, trigger: latched }
+      layout: { from: layout/layout, trigger: latched }
+    params: { out: out }

@@ -23,10 +23,14 @@ use executor::{RunError, RunOptions, RunReport};
 use record::{RecordError, RecordOptions, Recorder};
 use std::path::Path;
 
+/// The pipeline of the root dataflow.yaml, built in so that `dallebot plan` runs anywhere.
+pub const PIPELINE: &str = include_str!("../dataflow.yaml");
+
 /// Every operator this build knows by name.
 pub fn registry() -> node::Registry {
     let mut r = node::Registry::new();
     example_ops::register(&mut r);
+    dallebot_operators::nodes::register(&mut r);
     r
 }
 

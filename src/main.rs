@@ -112,6 +112,56 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Plan a rearrangement for your own images: the pipeline of dataflow.yaml with the
+    /// camera reading files and, with --goal, your goal images in place of imagine.
+    Plan {
+        /// The top-down image of the table (PNG).
+        #[arg(long, value_name = "RGB.png")]
+        initial: PathBuf,
+        /// Its depth image (16-bit PNG, millimetres); without it the table is taken to be
+        /// flat and where the default camera sees it.
+        #[arg(long, value_name = "DEPTH.png")]
+        depth: Option<PathBuf>,
+        /// The camera (intrinsics and camera-to-table pose, as `dallebot scene` writes
+        /// camera.json); without it the documented default camera.
+        #[arg(long, value_name = "CAMERA.json")]
+        intrinsics: Option<PathBuf>,
+        /// Goal images from any generator (PNG, the initial image's size; repeatable); the
+        /// best-matching one is used. Without them the offline generator imagines goals.
+        #[arg(long, value_name = "IMG.png")]
+        goal: Vec<PathBuf>,
+        /// Folder for plan.json, report.html, goal.png and summary.txt.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Record every stream to this MCAP file.
+        #[arg(long, value_name = "OUT.mcap")]
+        record: Option<PathBuf>,
+        /// Override a pipeline parameter: `node.param=value` (repeatable).
+        #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+        set: Vec<String>,
+    },
+    /// Write a synthetic scene: rgb.png, depth.png (mm), camera.json, truth.json, masks.
+    Scene {
+        /// The scene's seed (same seed, same scene).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// dining, fruit, desk or mixed (default: chosen from the seed).
+        #[arg(long)]
+        kind: Option<String>,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// Figures on synthetic scenes with ground truth (the README's figures).
+    Eval {
+        #[arg(value_enum)]
+        what: EvalWhat,
+        /// Scene seeds `A..B` (pose: B-A pairs drawn from seed A).
+        #[arg(long, default_value = "1000..1100")]
+        seeds: String,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print the JSON Schema of dataflow.yaml.
     Schema,
     /// List the operators a descriptor can name, with their inputs, outputs and parameters.
@@ -153,6 +203,13 @@ enum Executor {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum EvalWhat {
+    Segmentation,
+    Selection,
+    Pose,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum GraphFormat {
     Mermaid,
     Dot,
@@ -178,6 +235,64 @@ fn load(file: &Path, set: &[String]) -> Result<Dataflow> {
     let registry = dallebot::registry();
     let overrides = overrides(set)?;
     Ok(Dataflow::load(file, &registry, &overrides)?)
+}
+
+/// An evaluation report as `key: value` lines, lists one entry per line.
+fn eval_text(report: &serde_json::Value) -> String {
+    let mut out = String::new();
+    for (key, value) in report.as_object().into_iter().flatten() {
+        match value.as_array() {
+            Some(items) => {
+                out.push_str(&format!("{key}: {}\n", items.len()));
+                for item in items {
+                    out.push_str(&format!("  {item}\n"));
+                }
+            }
+            None => out.push_str(&format!("{key}: {value}\n")),
+        }
+    }
+    out
+}
+
+/// The `--set` overrides that point the embedded pipeline at a user's files.
+fn plan_overrides(
+    initial: &Path,
+    depth: Option<PathBuf>,
+    intrinsics: Option<PathBuf>,
+    goals: &[PathBuf],
+    out: &Path,
+) -> Result<Vec<String>> {
+    // Parameters hold text; the goal list is comma-separated, so a comma in a path would
+    // split it.
+    let text = |flag: &str, p: &Path| -> Result<String> {
+        let s = p
+            .to_str()
+            .with_context(|| format!("{flag} {}: not UTF-8", p.display()))?;
+        if s.contains(',') {
+            anyhow::bail!("{flag} {s}: paths with a comma are not supported; rename the file");
+        }
+        Ok(s.to_owned())
+    };
+    let mut set = vec![
+        "camera.backend=files".to_owned(),
+        format!("camera.rgb={}", text("--initial", initial)?),
+        format!("report.out={}", text("--out", out)?),
+    ];
+    if let Some(d) = depth {
+        set.push(format!("camera.depth={}", text("--depth", &d)?));
+    }
+    if let Some(c) = intrinsics {
+        set.push(format!("camera.camera={}", text("--intrinsics", &c)?));
+    }
+    if !goals.is_empty() {
+        let goals: Vec<String> = goals
+            .iter()
+            .map(|g| text("--goal", g))
+            .collect::<Result<_>>()?;
+        set.push("imagine.backend=files".to_owned());
+        set.push(format!("imagine.goals={}", goals.join(",")));
+    }
+    Ok(set)
 }
 
 fn stop_on_ctrl_c() -> Arc<AtomicBool> {
@@ -408,6 +523,95 @@ fn real_main() -> Result<ExitCode> {
                 println!("{}", serde_json::to_string_pretty(&info)?);
             } else {
                 print!("{info}");
+            }
+        }
+        Command::Plan {
+            initial,
+            depth,
+            intrinsics,
+            goal,
+            out,
+            record,
+            set,
+        } => {
+            let mut all = plan_overrides(&initial, depth, intrinsics, &goal, &out)?;
+            all.extend(set);
+            let mut df = Dataflow::from_text(
+                "dataflow.yaml (embedded)",
+                dallebot::PIPELINE,
+                &dallebot::registry(),
+                &overrides(&all)?,
+            )?;
+            df.name = "dallebot-plan".into();
+            let options = RunOptions {
+                pace: false,
+                progress: std::io::stderr().is_terminal(),
+                stop: Some(stop_on_ctrl_c()),
+                ..RunOptions::default()
+            };
+            match &record {
+                Some(path) => dallebot::run_recorded(&df, path, options, RecordOptions::default())
+                    .map_err(anyhow::Error::from),
+                None => executor::run(&df, options, None).map_err(anyhow::Error::from),
+            }
+            .with_context(|| format!("planning for {}", initial.display()))?;
+            print!(
+                "{}",
+                std::fs::read_to_string(out.join("summary.txt")).unwrap_or_default()
+            );
+            eprintln!("wrote {0}/plan.json and {0}/report.html", out.display());
+        }
+        Command::Scene { seed, kind, out } => {
+            use dallebot_scene::synth;
+            let kind = kind
+                .map(|k| k.parse::<synth::Kind>())
+                .transpose()
+                .map_err(|e| anyhow::anyhow!("--kind: {e}"))?;
+            let options = synth::Options {
+                kind,
+                ..synth::Options::default()
+            };
+            let scene = synth::random_scene(seed, &options);
+            let view = dallebot_scene::render(&scene);
+            dallebot_scene::write(&out, &scene, &view)?;
+            eprintln!(
+                "wrote scene {seed} ({} objects) to {}",
+                view.truth.len(),
+                out.display()
+            );
+        }
+        Command::Eval { what, seeds, json } => {
+            use dallebot_operators::eval;
+            let range = seeds
+                .split_once("..")
+                .and_then(|(a, b)| Some(a.parse::<u64>().ok()?..b.parse::<u64>().ok()?))
+                .filter(|r| !r.is_empty())
+                .with_context(|| format!("--seeds {seeds}: expected `A..B` with A < B"))?;
+            let total = range.end - range.start;
+            let show = std::io::stderr().is_terminal();
+            let mut progress = |done: usize| {
+                if show {
+                    eprint!("\r{done}/{total} scenes");
+                }
+            };
+            let report = match what {
+                EvalWhat::Segmentation => {
+                    serde_json::to_value(eval::evaluate_segmentation(range, &mut progress))?
+                }
+                EvalWhat::Selection => {
+                    serde_json::to_value(eval::evaluate_selection(range, &mut progress))?
+                }
+                EvalWhat::Pose => {
+                    serde_json::to_value(eval::evaluate_pose(range.start, total as usize))?
+                }
+            };
+            if show {
+                eprintln!();
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", eval_text(&report));
             }
         }
         Command::Schema => print!("{}", dallebot::descriptor::json_schema()),

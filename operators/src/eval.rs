@@ -121,6 +121,11 @@ pub struct SelectionReport {
     pub broken_rejected: usize,
     /// Scenes where no candidate passed.
     pub none_passed: usize,
+    /// Every wrong match: (seed, the real object's class, the noun the describer gave it,
+    /// the class the generator drew where it was matched).
+    pub wrong: Vec<(u64, Option<Class>, String, Option<Class>)>,
+    /// Every deliberately broken candidate that passed: (seed, candidate, its defect).
+    pub broken_passed: Vec<(u64, usize, String)>,
 }
 
 impl SelectionReport {
@@ -225,10 +230,13 @@ pub fn evaluate_selection(
         let view = dallebot_scene::render(&scene);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xC0FFEE);
         let (real, generated, candidates, selection) = run_selection(&scene, &view, 4, &mut rng);
-        for (c, v) in candidates.iter().zip(&selection.verdicts) {
-            if c.injected_failure.is_some() {
+        for (k, (c, v)) in candidates.iter().zip(&selection.verdicts).enumerate() {
+            if let Some(defect) = &c.injected_failure {
                 r.broken += 1;
-                r.broken_rejected += v.rejected.is_some() as usize;
+                match v.rejected {
+                    Some(_) => r.broken_rejected += 1,
+                    None => r.broken_passed.push((seed, k, defect.clone())),
+                }
             }
         }
         // Ground truth on both sides: the real object's class from the scene, the generated
@@ -263,9 +271,12 @@ pub fn evaluate_selection(
                             })
                             .map(|d| d.0);
                         r.matched += 1;
-                        r.correct += (real_class(&real[i]).is_some()
-                            && real_class(&real[i]) == drawn)
-                            as usize;
+                        let class = real_class(&real[i]);
+                        if class.is_some() && class == drawn {
+                            r.correct += 1;
+                        } else {
+                            r.wrong.push((seed, class, real[i].noun.clone(), drawn));
+                        }
                     }
                 }
             }

@@ -356,6 +356,14 @@ fn paint(req: &Request, spots: &[Spot], rng: &mut dyn rand::RngCore) -> RgbImage
         .map(|m| m.dilate(12, w, h))
         .collect();
     let stationary = |u: i64, v: i64| req.stationary.iter().any(|(_, m)| m.get(u, v));
+    let fallback = table_colour(req);
+    // Whether a pixel has the table's colour: the editable area can reach beyond the table
+    // (a dark floor the segmenter took for deep shadow), and that must not be copied in.
+    let table_like = |u: i64, v: i64| {
+        let p = req.initial.get_pixel(u as u32, v as u32).0;
+        let d: f32 = (0..3).map(|k| (p[k] as f32 - fallback[k]).abs()).sum();
+        d < 100.0
+    };
     // A clean source of bare table: editable, not where an object was, not a kept object.
     let clean = |u: i64, v: i64| {
         u >= 0
@@ -365,8 +373,8 @@ fn paint(req: &Request, spots: &[Spot], rng: &mut dyn rand::RngCore) -> RgbImage
             && req.mask.editable(u as u32, v as u32)
             && !stationary(u, v)
             && !erased.iter().any(|e| e.get(u, v))
+            && table_like(u, v)
     };
-    let fallback = table_colour(req);
     for e in &erased {
         let d = e.width.max(e.height) as f64 + 4.0;
         // Each pixel copies the table from the first clean place at one of these offsets,

@@ -1,0 +1,257 @@
+//! The messages the pipeline's nodes exchange (bincode payloads; images are frames).
+
+use crate::layout::Footprint;
+use crate::mask::Mask;
+use crate::pose::Transform;
+use crate::project::{Projector, WorldPose};
+use crate::prompt::InpaintMask;
+use crate::select::{Seen, Verdict};
+use dallebot_scene::{Intrinsics, Truth};
+use dallebot_shm::frame::{Encoding, Frame};
+use image::{ImageBuffer, Luma, RgbImage};
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+/// The camera's geometry (and, for synthetic scenes, the ground truth).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraInfo {
+    pub intrinsics: Intrinsics,
+    /// Hand-eye calibration: the camera's pose in the robot's base frame.
+    pub camera_to_base: Isometry3<f64>,
+    /// Whether the geometry is the documented default rather than measured.
+    pub assumed: bool,
+    /// Table metres per image pixel (to draw generated objects at their size).
+    pub metres_per_pixel: f64,
+    /// Where the images came from (a seed, a file name).
+    pub source: String,
+    pub truth: Vec<Truth>,
+}
+
+/// What segmentation found.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Objects {
+    pub width: u32,
+    pub height: u32,
+    pub table: Mask,
+    pub masks: Vec<Mask>,
+    pub confidence: Vec<f32>,
+}
+
+/// The object-level representation of the initial scene [III-B].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Described {
+    pub width: u32,
+    pub height: u32,
+    pub table: Mask,
+    pub objects: Vec<Seen>,
+    pub captions: Vec<String>,
+}
+
+/// The request to the generator [III-C].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Prompted {
+    pub prompt: String,
+    pub mask: InpaintMask,
+}
+
+/// A batch of generated goal images.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidates {
+    /// 0 for the first batch, then one more per resampling.
+    pub attempt: u32,
+    /// PNG bytes of each image (kept small in recordings; decoded where needed).
+    pub images: Vec<Vec<u8>>,
+    pub arrangements: Vec<String>,
+    pub injected_failures: Vec<Option<String>>,
+}
+
+/// A request for another batch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Resample {
+    pub attempt: u32,
+    /// Why each candidate of the last batch was rejected: (candidate, reason).
+    pub rejected: Vec<(usize, String)>,
+}
+
+/// Selection's decisions and the chosen goal [III-D].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Selected {
+    pub attempt: u32,
+    pub verdicts: Vec<Verdict>,
+    pub chosen: usize,
+    /// PNG of the chosen goal image.
+    pub goal: Vec<u8>,
+    pub goal_objects: Vec<Seen>,
+    /// For each real object, its generated match.
+    pub matches: Vec<Option<usize>>,
+}
+
+/// Pose estimation's result per real object [III-E].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Transforms {
+    pub transforms: Vec<Option<Transform>>,
+}
+
+/// Initial and goal footprints of every object, pixels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Layout {
+    pub mode: String,
+    pub initial: Vec<Footprint>,
+    pub goal: Vec<Footprint>,
+    pub fixed: Vec<bool>,
+}
+
+/// Every object's initial and goal pose in the robot's base frame, its grasp point and the
+/// height of its top there above the table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Projected {
+    pub projector: Projector,
+    pub initial: Vec<WorldPose>,
+    pub goal: Vec<WorldPose>,
+    pub grasp_px: Vec<(f64, f64)>,
+    pub grasp_height: Vec<f64>,
+}
+
+/// A pose in the robot's base frame with height: metres and radians.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Pose3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw: f64,
+}
+
+/// One object of the plan, in the plan.json format.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanObject {
+    pub id: usize,
+    pub label: String,
+    pub movable: bool,
+    pub initial_px: PixelPoint,
+    pub goal_px: PixelPoint,
+    pub rotation: f64,
+    pub similarity: f32,
+    pub initial_world: WorldPose,
+    pub goal_world: WorldPose,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PixelPoint {
+    pub x: f64,
+    pub y: f64,
+}
+
+/// One pick-and-place step, in the plan.json format.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanStep {
+    pub object: usize,
+    pub pick: Pose3,
+    pub place: Pose3,
+    pub intermediate: bool,
+}
+
+/// The plan: what moves where, and in which order (plan.json).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub objects: Vec<PlanObject>,
+    pub steps: Vec<PlanStep>,
+    /// True when the world poses come from the documented default camera.
+    pub assumed_camera: bool,
+}
+
+dallebot_shm::bincode_payload!(
+    CameraInfo => "dallebot/camera-info";
+    Objects => "dallebot/objects";
+    Described => "dallebot/described";
+    Prompted => "dallebot/prompted";
+    Candidates => "dallebot/candidates";
+    Resample => "dallebot/resample";
+    Selected => "dallebot/selected";
+    Transforms => "dallebot/transforms";
+    Layout => "dallebot/layout";
+    Projected => "dallebot/projected";
+    Plan => "dallebot/plan";
+);
+
+/// An RGB image as a frame.
+pub fn rgb_frame(img: &RgbImage) -> Frame {
+    let mut f = Frame::zeroed(Encoding::Rgb8, img.width(), img.height(), 1);
+    f.data.copy_from_slice(img.as_raw());
+    f
+}
+
+/// A frame as an RGB image, or why it is not one.
+pub fn frame_rgb(f: &Frame) -> Result<RgbImage, String> {
+    if f.header.encoding() != Some(Encoding::Rgb8) {
+        return Err(format!(
+            "expected an RGB8 frame, got {:?}",
+            f.header.encoding()
+        ));
+    }
+    let (w, h) = (f.header.width, f.header.height);
+    let stride = f.header.stride as usize;
+    let mut data = Vec::with_capacity((w * h * 3) as usize);
+    for y in 0..h as usize {
+        data.extend_from_slice(&f.data[y * stride..y * stride + w as usize * 3]);
+    }
+    RgbImage::from_raw(w, h, data).ok_or_else(|| "frame size mismatch".to_owned())
+}
+
+/// A depth image (millimetres) as a frame.
+pub fn depth_frame(img: &ImageBuffer<Luma<u16>, Vec<u16>>) -> Frame {
+    let mut f = Frame::zeroed(Encoding::Depth16, img.width(), img.height(), 1);
+    for (chunk, v) in f.data.chunks_exact_mut(2).zip(img.as_raw()) {
+        chunk.copy_from_slice(&v.to_le_bytes());
+    }
+    f
+}
+
+/// A frame as a depth image in millimetres.
+pub fn frame_depth(f: &Frame) -> Result<ImageBuffer<Luma<u16>, Vec<u16>>, String> {
+    if f.header.encoding() != Some(Encoding::Depth16) {
+        return Err(format!(
+            "expected a Depth16 frame, got {:?}",
+            f.header.encoding()
+        ));
+    }
+    let (w, h) = (f.header.width, f.header.height);
+    let stride = f.header.stride as usize;
+    let mut data = Vec::with_capacity((w * h) as usize);
+    for y in 0..h as usize {
+        let row = &f.data[y * stride..y * stride + w as usize * 2];
+        data.extend(
+            row.chunks_exact(2)
+                .map(|c| u16::from_le_bytes([c[0], c[1]])),
+        );
+    }
+    ImageBuffer::from_raw(w, h, data).ok_or_else(|| "frame size mismatch".to_owned())
+}
+
+/// PNG bytes of an image (deterministic: same pixels, same bytes).
+pub fn png(img: &RgbImage) -> Vec<u8> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .expect("PNG encoding into memory");
+    out.into_inner()
+}
+
+pub fn from_png(bytes: &[u8]) -> Result<RgbImage, String> {
+    image::load_from_memory_with_format(bytes, image::ImageFormat::Png)
+        .map(|i| i.to_rgb8())
+        .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn images_round_trip_through_frames_and_png() {
+        let img = RgbImage::from_fn(5, 3, |u, v| image::Rgb([u as u8, v as u8, 7]));
+        assert_eq!(frame_rgb(&rgb_frame(&img)).unwrap(), img);
+        assert_eq!(from_png(&png(&img)).unwrap(), img);
+        let d = ImageBuffer::from_fn(4, 2, |u, v| Luma([(u * 1000 + v) as u16]));
+        assert_eq!(frame_depth(&depth_frame(&d)).unwrap(), d);
+        assert!(frame_rgb(&depth_frame(&d)).is_err());
+    }
+}

@@ -1,0 +1,195 @@
+//! The camera source: a synthetic scene, or a user's image files with the documented default camera.
+
+use super::*;
+
+/// Where the camera's images come from.
+enum CameraSource {
+    Synthetic {
+        seed: u64,
+        kind: Option<synth::Kind>,
+    },
+    Files {
+        rgb: String,
+        depth: String,
+        camera: String,
+    },
+}
+
+struct CameraNode(CameraSource);
+
+/// Reads a PNG, saying which file and what is wrong.
+pub fn read_rgb(path: &str) -> Result<image::RgbImage, String> {
+    let img = image::open(path).map_err(|e| format!("cannot read image `{path}`: {e}"))?;
+    Ok(img.to_rgb8())
+}
+
+fn read_depth(path: &str) -> Result<project::Depth, String> {
+    let img = image::open(path).map_err(|e| format!("cannot read depth image `{path}`: {e}"))?;
+    match img {
+        image::DynamicImage::ImageLuma16(d) => Ok(d),
+        other => Err(format!(
+            "depth image `{path}` is {:?}; it must be a 16-bit greyscale PNG in millimetres",
+            other.color()
+        )),
+    }
+}
+
+/// The documented default camera for an image of `w` x `h` pixels: looking straight down
+/// from 0.75 m, the image's width spanning 0.54 m of table.
+pub fn default_camera(w: u32, h: u32) -> Camera {
+    let mut c = Camera::top_down(0.54, w, dallebot_scene::camera::DEFAULT_HEIGHT);
+    c.intrinsics.height = h;
+    c.intrinsics.cy = h as f64 / 2.0;
+    c
+}
+
+/// A depth image of the bare table plane as the default camera would see it.
+pub fn flat_depth(cam: &Camera) -> project::Depth {
+    let k = cam.intrinsics;
+    project::Depth::from_fn(k.width, k.height, |u, v| {
+        let p = cam
+            .on_plane(u as f64 + 0.5, v as f64 + 0.5, 0.0)
+            .expect("a top-down camera sees the table");
+        image::Luma([(cam.depth_of(p) * 1000.0).round() as u16])
+    })
+}
+
+impl Operator for CameraNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let (rgb, depth, info) = match &self.0 {
+            CameraSource::Synthetic { seed, kind } => {
+                let scene = synth::random_scene(
+                    *seed,
+                    &Options {
+                        kind: *kind,
+                        ..Options::default()
+                    },
+                );
+                let view = dallebot_scene::render(&scene);
+                let info = CameraInfo {
+                    intrinsics: scene.camera.intrinsics,
+                    camera_to_base: project::default_camera_to_base(&scene.camera.camera_to_table),
+                    assumed: false,
+                    metres_per_pixel: scene.camera.metres_per_pixel(),
+                    source: format!("synthetic scene, seed {seed}"),
+                    truth: view.truth.clone(),
+                };
+                (view.rgb, view.depth, info)
+            }
+            CameraSource::Files { rgb, depth, camera } => {
+                let img = read_rgb(rgb).map_err(failed)?;
+                let (w, h) = img.dimensions();
+                let (cam, assumed) = if camera.is_empty() {
+                    (default_camera(w, h), true)
+                } else {
+                    let text = std::fs::read_to_string(camera)
+                        .map_err(|e| failed(format!("cannot read `{camera}`: {e}")))?;
+                    let cam: Camera = serde_json::from_str(&text)
+                        .map_err(|e| failed(format!("`{camera}` is not a camera file (intrinsics and camera_to_table, as `dallebot scene` writes): {e}")))?;
+                    (cam, false)
+                };
+                if (cam.intrinsics.width, cam.intrinsics.height) != (w, h) {
+                    return Err(failed(format!(
+                        "`{rgb}` is {w} x {h} px but the camera says {} x {}",
+                        cam.intrinsics.width, cam.intrinsics.height
+                    )));
+                }
+                let d = if depth.is_empty() {
+                    flat_depth(&cam)
+                } else {
+                    read_depth(depth).map_err(failed)?
+                };
+                if d.dimensions() != (w, h) {
+                    return Err(failed(format!(
+                        "`{depth}` is {} x {} px but `{rgb}` is {w} x {h}",
+                        d.width(),
+                        d.height()
+                    )));
+                }
+                let info = CameraInfo {
+                    intrinsics: cam.intrinsics,
+                    camera_to_base: project::default_camera_to_base(&cam.camera_to_table),
+                    assumed: assumed || depth.is_empty(),
+                    metres_per_pixel: cam.metres_per_pixel(),
+                    source: rgb.clone(),
+                    truth: Vec::new(),
+                };
+                (img, d, info)
+            }
+        };
+        ctx.send("rgb", &rgb_frame(&rgb))?;
+        ctx.send("depth", &depth_frame(&depth))?;
+        ctx.send("info", &info)
+    }
+}
+
+fn build_camera(p: &Params) -> Result<Box<dyn Operator>, OperatorError> {
+    let source = match p.text("backend")? {
+        "synthetic" => CameraSource::Synthetic {
+            seed: p.i64("seed")? as u64,
+            kind: match p.text("kind")? {
+                "any" => None,
+                k => Some(k.parse().map_err(|e: String| param_err("kind", e))?),
+            },
+        },
+        "files" => {
+            let rgb = p.text("rgb")?.to_owned();
+            if rgb.is_empty() {
+                return Err(param_err(
+                    "rgb",
+                    "the files backend needs the path of an RGB image",
+                ));
+            }
+            CameraSource::Files {
+                rgb,
+                depth: p.text("depth")?.to_owned(),
+                camera: p.text("camera")?.to_owned(),
+            }
+        }
+        other => {
+            return Err(param_err(
+                "backend",
+                format!("unknown backend `{other}`: use synthetic or files"),
+            ));
+        }
+    };
+    Ok(Box::new(CameraNode(source)))
+}
+
+pub(super) fn register(r: &mut Registry) {
+    use ParamKind::*;
+    r.register(OperatorSpec {
+        name: "camera",
+        summary: "source: an RGB-D view of the table (synthetic scene, or image files)",
+        inputs: vec![],
+        outputs: vec![
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<Frame>("depth"),
+            PortSpec::of::<CameraInfo>("info"),
+        ],
+        params: vec![
+            param("backend", Text, Some("synthetic"), "synthetic or files"),
+            param("seed", Int, Some("1"), "synthetic: the scene's seed"),
+            param(
+                "kind",
+                Text,
+                Some("any"),
+                "synthetic: dining, fruit, desk, mixed or any",
+            ),
+            param("rgb", Text, Some(""), "files: the RGB image (PNG)"),
+            param(
+                "depth",
+                Text,
+                Some(""),
+                "files: the depth image (16-bit PNG, mm); empty: the default camera's flat table",
+            ),
+            param(
+                "camera",
+                Text,
+                Some(""),
+                "files: camera JSON (intrinsics, camera_to_table); empty: the default camera",
+            ),
+        ],
+        build: build_camera,
+    });
+}

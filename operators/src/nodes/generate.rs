@@ -1,0 +1,235 @@
+//! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
+
+use super::*;
+
+enum ImagineBackend {
+    Procedural(Procedural),
+    Files(Vec<String>),
+}
+
+struct ImagineNode {
+    backend: ImagineBackend,
+    count: usize,
+    request: Option<Prompted>,
+}
+
+impl Operator for ImagineNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        // A new request starts at batch 0; a resampling repeats the last request.
+        if let Some(p) = ctx.input::<Prompted>("prompted")? {
+            self.request = Some(p);
+        }
+        let resample = ctx.input::<Resample>("resample")?;
+        let attempt = resample.as_ref().map_or(0, |r| r.attempt);
+        let Some(p) = self.request.clone() else {
+            return Err(failed("asked to resample before any prompt arrived"));
+        };
+        let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let d: Described = ctx.require("described")?;
+        let info: CameraInfo = ctx.require("info")?;
+        let batch = match &self.backend {
+            ImagineBackend::Files(paths) => {
+                if let Some(r) = &resample {
+                    // Given images cannot be drawn again: say why each one failed.
+                    let why: Vec<String> = r
+                        .rejected
+                        .iter()
+                        .map(|(k, reason)| format!("`{}`: {reason}", paths[*k]))
+                        .collect();
+                    return Err(failed(format!(
+                        "none of the given goal images passed selection:\n  {}\ngive goal images that show the same objects, apart from each other",
+                        why.join("\n  ")
+                    )));
+                }
+                let mut out = Candidates {
+                    attempt,
+                    images: Vec::new(),
+                    arrangements: Vec::new(),
+                    injected_failures: Vec::new(),
+                };
+                for path in paths {
+                    let img = read_rgb(path).map_err(failed)?;
+                    if img.dimensions() != rgb.dimensions() {
+                        return Err(failed(format!(
+                            "goal image `{path}` is {} x {} px but the initial image is {} x {}: give goal images of the initial image's size",
+                            img.width(),
+                            img.height(),
+                            rgb.width(),
+                            rgb.height()
+                        )));
+                    }
+                    out.images.push(png(&img));
+                    out.arrangements.push(format!("given: {path}"));
+                    out.injected_failures.push(None);
+                }
+                out
+            }
+            ImagineBackend::Procedural(generated) => {
+                let movable: Vec<Class> = d
+                    .objects
+                    .iter()
+                    .filter(|o| o.movable)
+                    .filter_map(|o| Class::from_noun(&o.noun))
+                    .collect();
+                let movable_masks: Vec<&Mask> = d
+                    .objects
+                    .iter()
+                    .filter(|o| o.movable)
+                    .map(|o| &o.mask)
+                    .collect();
+                let stationary: Vec<(Class, &Mask)> = d
+                    .objects
+                    .iter()
+                    .filter(|o| !o.movable)
+                    .filter_map(|o| Class::from_noun(&o.noun).map(|c| (c, &o.mask)))
+                    .collect();
+                let mpp = info.metres_per_pixel;
+                let req = Request {
+                    prompt: &p.prompt,
+                    initial: &rgb,
+                    mask: &p.mask,
+                    movable: &movable,
+                    movable_masks: &movable_masks,
+                    stationary: &stationary,
+                    metres_per_pixel: mpp,
+                    count: self.count,
+                };
+                let cands = generated.imagine(&req, ctx.rng());
+                Candidates {
+                    attempt,
+                    images: cands.iter().map(|c| png(&c.image)).collect(),
+                    arrangements: cands.iter().map(|c| c.arrangement.clone()).collect(),
+                    injected_failures: cands.iter().map(|c| c.injected_failure.clone()).collect(),
+                }
+            }
+        };
+        ctx.send("candidates", &batch)
+    }
+}
+
+struct SelectNode {
+    attempts: u32,
+    history: Vec<String>,
+}
+
+impl Operator for SelectNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let c: Candidates = ctx.require("candidates")?;
+        let d: Described = ctx.require("described")?;
+        let initial = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let images: Vec<image::RgbImage> = c
+            .images
+            .iter()
+            .map(|b| from_png(b))
+            .collect::<Result<_, _>>()
+            .map_err(failed)?;
+        let kept: Vec<&Mask> = d
+            .objects
+            .iter()
+            .filter(|o| !o.movable)
+            .map(|o| &o.mask)
+            .collect();
+        let generated: Vec<Vec<Seen>> = images
+            .iter()
+            .map(|img| crate::eval::candidate_objects(img, &initial, &kept))
+            .collect();
+        let s = select::select(&d.objects, &generated, d.width, d.height);
+        match s.chosen {
+            Some(k) => ctx.send(
+                "selected",
+                &Selected {
+                    attempt: c.attempt,
+                    matches: s.verdicts[k].matches.clone(),
+                    verdicts: s.verdicts,
+                    chosen: k,
+                    goal: c.images[k].clone(),
+                    goal_objects: generated[k].clone(),
+                },
+            ),
+            None => {
+                let rejected: Vec<(usize, String)> = s
+                    .verdicts
+                    .iter()
+                    .filter_map(|v| v.rejected.as_ref().map(|r| (v.candidate, r.to_string())))
+                    .collect();
+                self.history.extend(
+                    rejected
+                        .iter()
+                        .map(|(k, r)| format!("batch {}, candidate {k}: {r}", c.attempt)),
+                );
+                if c.attempt + 1 >= self.attempts {
+                    return Err(failed(format!(
+                        "no goal image passed selection in {} batches:\n  {}",
+                        c.attempt + 1,
+                        self.history.join("\n  ")
+                    )));
+                }
+                ctx.send(
+                    "resample",
+                    &Resample {
+                        attempt: c.attempt + 1,
+                        rejected,
+                    },
+                )
+            }
+        }
+    }
+}
+
+pub(super) fn register(r: &mut Registry) {
+    use ParamKind::*;
+    r
+    .register(OperatorSpec {
+        name: "imagine",
+        summary: "a batch of goal images (procedural offline stand-in for a diffusion model, or given files)",
+        inputs: vec![
+            PortSpec::of::<Prompted>("prompted"),
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<Described>("described"),
+            PortSpec::of::<CameraInfo>("info"),
+            PortSpec::of::<Resample>("resample"),
+        ],
+        outputs: vec![PortSpec::of::<Candidates>("candidates")],
+        params: vec![
+            param("backend", Text, Some("procedural"), "procedural or files"),
+            param("count", Int, Some("4"), "images per batch"),
+            param("failure_rate", Float, Some("0.25"), "procedural: share of candidates with a deliberate defect"),
+            param("goals", Text, Some(""), "files: goal images (PNG), comma-separated"),
+        ],
+        build: |p| {
+            let count = p.i64("count")?;
+            if !(1..=32).contains(&count) {
+                return Err(param_err("count", "must be between 1 and 32"));
+            }
+            let backend = match p.text("backend")? {
+                "procedural" => ImagineBackend::Procedural(Procedural { failure_rate: p.f64("failure_rate")? }),
+                "files" => {
+                    let goals = list(p.text("goals")?);
+                    if goals.is_empty() {
+                        return Err(param_err("goals", "the files backend needs at least one goal image"));
+                    }
+                    ImagineBackend::Files(goals)
+                }
+                other => return Err(param_err("backend", format!("unknown backend `{other}`: use procedural or files"))),
+            };
+            Ok(Box::new(ImagineNode {
+                backend,
+                count: count as usize,
+                request: None,
+            }))
+        },
+    })
+    .register(OperatorSpec {
+        name: "select",
+        summary: "filters candidates, matches objects (cosine + Hungarian), keeps the best; asks for another batch if none passes",
+        inputs: vec![PortSpec::of::<Candidates>("candidates"), PortSpec::of::<Described>("described"), PortSpec::of::<Frame>("rgb")],
+        outputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Resample>("resample")],
+        params: vec![param("attempts", Int, Some("3"), "batches to try before giving up")],
+        build: |p| {
+            Ok(Box::new(SelectNode {
+                attempts: p.i64("attempts")?.max(1) as u32,
+                history: Vec::new(),
+            }))
+        },
+    });
+}

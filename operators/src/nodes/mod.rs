@@ -1,0 +1,73 @@
+//! The pipeline's dataflow nodes: thin glue that decodes inputs, calls the algorithm of its
+//! module and sends the result. Every node is registered by name for dataflow.yaml.
+
+mod camera;
+mod generate;
+mod perceive;
+mod place;
+mod report;
+
+pub use camera::{default_camera, read_rgb};
+
+use crate::describe::{Classical, Describer};
+use crate::imagine::{Imaginer, Procedural, Request};
+use crate::layout::{self, Footprint};
+use crate::mask::Mask;
+use crate::messages::*;
+use crate::plan;
+use crate::pose;
+use crate::project::{self, Projector};
+use crate::prompt::{self, MaskParams, Region};
+use crate::segment;
+use crate::select::{self, Seen};
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, ParamSpec, Params, PortSpec,
+    Registry,
+};
+use dallebot_scene::synth::{self, Options};
+use dallebot_scene::{Camera, Class};
+use dallebot_shm::frame::Frame;
+use std::path::Path;
+
+fn failed(e: impl std::fmt::Display) -> OperatorError {
+    OperatorError::Failed(e.to_string())
+}
+
+fn param_err(param: &str, reason: impl Into<String>) -> OperatorError {
+    OperatorError::Param {
+        param: param.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+fn param(
+    name: &'static str,
+    kind: ParamKind,
+    default: Option<&'static str>,
+    doc: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        kind,
+        default,
+        doc,
+    }
+}
+
+/// A comma-separated parameter as its items.
+fn list(text: &str) -> Vec<String> {
+    text.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::to_owned)
+        .collect()
+}
+
+/// Registers the pipeline's operators.
+pub fn register(r: &mut Registry) {
+    camera::register(r);
+    perceive::register(r);
+    generate::register(r);
+    place::register(r);
+    report::register(r);
+}

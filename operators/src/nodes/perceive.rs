@@ -1,0 +1,185 @@
+//! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
+
+use super::*;
+
+struct SegmentNode(segment::Params);
+
+impl Operator for SegmentNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let seg = segment::segment(&rgb, &self.0);
+        if seg.objects.is_empty() {
+            return Err(failed(
+                "no objects found on the table: is the image a top-down view of a table with objects on it?",
+            ));
+        }
+        ctx.send(
+            "objects",
+            &Objects {
+                width: seg.width,
+                height: seg.height,
+                table: seg.table,
+                confidence: seg.objects.iter().map(|o| o.confidence).collect(),
+                masks: seg.objects.into_iter().map(|o| o.mask).collect(),
+            },
+        )
+    }
+}
+
+struct DescribeNode {
+    stationary: Vec<String>,
+}
+
+impl Operator for DescribeNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let objects: Objects = ctx.require("objects")?;
+        let d = Classical;
+        let mut seen = Vec::new();
+        let mut captions = Vec::new();
+        for m in &objects.masks {
+            let desc = d.describe(&rgb, m);
+            seen.push(Seen {
+                mask: m.clone(),
+                movable: !self.stationary.contains(&desc.noun),
+                noun: desc.noun,
+                embedding: desc.embedding,
+            });
+            captions.push(desc.caption);
+        }
+        ctx.send(
+            "described",
+            &Described {
+                width: objects.width,
+                height: objects.height,
+                table: objects.table,
+                objects: seen,
+                captions,
+            },
+        )
+    }
+}
+
+struct PromptNode {
+    instruction: String,
+    style: Vec<String>,
+    mask: MaskParams,
+}
+
+impl Operator for PromptNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let d: Described = ctx.require("described")?;
+        let nouns: Vec<String> = d
+            .objects
+            .iter()
+            .filter(|o| o.movable)
+            .map(|o| o.noun.clone())
+            .collect();
+        let text = prompt::prompt(
+            &nouns,
+            Some(&self.instruction)
+                .filter(|i| !i.is_empty())
+                .map(|s| s.as_str()),
+            &self.style,
+        );
+        let regions: Vec<Region> = d
+            .objects
+            .iter()
+            .map(|o| Region {
+                mask: &o.mask,
+                movable: o.movable,
+            })
+            .collect();
+        let mask = prompt::inpaint_mask(d.width, d.height, &d.table, &regions, &self.mask);
+        ctx.send("prompted", &Prompted { prompt: text, mask })
+    }
+}
+
+pub(super) fn register(r: &mut Registry) {
+    use ParamKind::*;
+    r.register(OperatorSpec {
+        name: "segment",
+        summary: "instance masks of the objects on the table (classical `table` backend)",
+        inputs: vec![PortSpec::of::<Frame>("rgb")],
+        outputs: vec![PortSpec::of::<Objects>("objects")],
+        params: vec![
+            param(
+                "seed_z",
+                Float,
+                Some("7"),
+                "departure from the table (noise units) that starts an object",
+            ),
+            param(
+                "grow_z",
+                Float,
+                Some("3"),
+                "departure that extends an object",
+            ),
+            param("min_area", Int, Some("300"), "smallest object, pixels"),
+        ],
+        build: |p| {
+            Ok(Box::new(SegmentNode(segment::Params {
+                seed_z: p.f64("seed_z")? as f32,
+                grow_z: p.f64("grow_z")? as f32,
+                min_area: p.i64("min_area")?.max(1) as u32,
+                ..segment::Params::default()
+            })))
+        },
+    })
+    .register(OperatorSpec {
+        name: "describe",
+        summary: "a noun, caption and visual embedding per object (classical backend)",
+        inputs: vec![
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<Objects>("objects"),
+        ],
+        outputs: vec![PortSpec::of::<Described>("described")],
+        params: vec![param(
+            "stationary",
+            Text,
+            Some("basket"),
+            "nouns of objects the robot must not move, comma-separated",
+        )],
+        build: |p| {
+            Ok(Box::new(DescribeNode {
+                stationary: list(p.text("stationary")?),
+            }))
+        },
+    })
+    .register(OperatorSpec {
+        name: "prompt",
+        summary: "the text prompt and inpainting mask for the generator",
+        inputs: vec![PortSpec::of::<Described>("described")],
+        outputs: vec![PortSpec::of::<Prompted>("prompted")],
+        params: vec![
+            param(
+                "instruction",
+                Text,
+                Some(""),
+                "added after the objects, e.g. `neatly arranged`",
+            ),
+            param(
+                "style",
+                Text,
+                Some(""),
+                "style terms appended, comma-separated",
+            ),
+            param(
+                "movable_margin",
+                Int,
+                Some("12"),
+                "pixels by which movable objects are grown before erasing (their shadows)",
+            ),
+        ],
+        build: |p| {
+            Ok(Box::new(PromptNode {
+                instruction: p.text("instruction")?.to_owned(),
+                style: list(p.text("style")?),
+                mask: MaskParams {
+                    movable_margin: p.i64("movable_margin")?.max(0) as u32,
+                    ..MaskParams::default()
+                },
+            }))
+        },
+    });
+}

@@ -1,0 +1,298 @@
+//! From the chosen goal to a plan: pose per object, layout, projection to the robot, pick-and-place order [III-E].
+
+use super::*;
+
+struct PoseNode(pose::Params);
+
+impl Operator for PoseNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let d: Described = ctx.require("described")?;
+        let s: Selected = ctx.require("selected")?;
+        let goal = from_png(&s.goal).map_err(failed)?;
+        let transforms = d
+            .objects
+            .iter()
+            .zip(&s.matches)
+            .map(|(o, m)| {
+                m.map(|j| pose::estimate(&rgb, &o.mask, &goal, &s.goal_objects[j].mask, &self.0))
+            })
+            .collect();
+        ctx.send("transforms", &Transforms { transforms })
+    }
+}
+
+/// The footprint of a mask: centroid, principal angle, half extents containing every pixel.
+pub fn footprint(mask: &Mask) -> Footprint {
+    let (angle, _, _) = mask.principal_axes();
+    let (cu, cv) = mask.centroid();
+    let (s, c) = angle.sin_cos();
+    let (mut l, mut w) = (0f64, 0f64);
+    for (u, v) in mask.pixels() {
+        let (x, y) = (u as f64 + 0.5 - cu, -(v as f64 + 0.5 - cv));
+        l = l.max((x * c + y * s).abs());
+        w = w.max((-x * s + y * c).abs());
+    }
+    // Half a pixel's diagonal, so the rectangle contains whole pixels.
+    Footprint {
+        x: cu,
+        y: cv,
+        angle,
+        half_length: l + 0.71,
+        half_width: w + 0.71,
+    }
+}
+
+struct LayoutNode {
+    mode: String,
+    gap: f64,
+}
+
+impl Operator for LayoutNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let d: Described = ctx.require("described")?;
+        let t: Transforms = ctx.require("transforms")?;
+        let initial: Vec<Footprint> = d.objects.iter().map(|o| footprint(&o.mask)).collect();
+        let fixed: Vec<bool> = d
+            .objects
+            .iter()
+            .zip(&t.transforms)
+            .map(|(o, t)| !o.movable || t.is_none())
+            .collect();
+        let (x0, y0, x1, y1) = d.table.bbox();
+        let bounds = (
+            x0 as f64 + 8.0,
+            y0 as f64 + 8.0,
+            x1 as f64 - 8.0,
+            y1 as f64 - 8.0,
+        );
+        let goals: Vec<Footprint> = initial
+            .iter()
+            .zip(&t.transforms)
+            .map(|(f, t)| match t {
+                Some(t) => Footprint {
+                    x: t.goal_x,
+                    y: t.goal_y,
+                    angle: f.angle + t.rotation,
+                    ..*f
+                },
+                None => *f,
+            })
+            .collect();
+        let goal = match self.mode.as_str() {
+            "dall-e-bot" => {
+                let scales: Vec<f64> = t
+                    .transforms
+                    .iter()
+                    .map(|t| t.map_or(1.0, |t| t.scale))
+                    .collect();
+                layout::correct_size_mismatch(&goals, &scales, &fixed, self.gap, bounds)
+            }
+            "rand-no-coll" => {
+                layout::random_no_collision(&initial, &fixed, self.gap, bounds, ctx.rng())
+            }
+            "geometric" => layout::geometric(&initial, &fixed, self.gap, bounds),
+            other => return Err(param_err("mode", format!("unknown mode `{other}`"))),
+        }
+        .map_err(failed)?;
+        ctx.send(
+            "layout",
+            &Layout {
+                mode: self.mode.clone(),
+                initial,
+                goal,
+                fixed,
+            },
+        )
+    }
+}
+
+fn projector(info: &CameraInfo, depth: &project::Depth) -> Result<Projector, OperatorError> {
+    let plane = project::fit_table_plane(depth, &info.intrinsics, 0.004).map_err(failed)?;
+    Ok(Projector {
+        intrinsics: info.intrinsics,
+        plane,
+        camera_to_base: info.camera_to_base,
+        assumed: info.assumed,
+    })
+}
+
+struct ProjectNode;
+
+impl Operator for ProjectNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let depth = frame_depth(&ctx.require::<Frame>("depth")?).map_err(failed)?;
+        let info: CameraInfo = ctx.require("info")?;
+        let d: Described = ctx.require("described")?;
+        let l: Layout = ctx.require("layout")?;
+        let proj = projector(&info, &depth)?;
+        let mut out = Projected {
+            initial: Vec::new(),
+            goal: Vec::new(),
+            grasp_px: Vec::new(),
+            grasp_height: Vec::new(),
+            projector: proj.clone(),
+        };
+        for (k, o) in d.objects.iter().enumerate() {
+            let (i, g) = (l.initial[k], l.goal[k]);
+            out.initial
+                .push(proj.pose(i.x, i.y, i.angle).map_err(failed)?);
+            out.goal.push(proj.pose(g.x, g.y, g.angle).map_err(failed)?);
+            let ((gu, gv), _) = plan::grasp_point(&o.mask);
+            out.grasp_px.push((gu, gv));
+            out.grasp_height
+                .push(proj.height_at(&depth, gu as u32, gv as u32).unwrap_or(0.0));
+        }
+        ctx.send("projected", &out)
+    }
+}
+
+struct PlanNode {
+    gap: f64,
+}
+
+impl Operator for PlanNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let d: Described = ctx.require("described")?;
+        let s: Selected = ctx.require("selected")?;
+        let l: Layout = ctx.require("layout")?;
+        let p: Projected = ctx.require("projected")?;
+        let (x0, y0, x1, y1) = d.table.bbox();
+        let bounds = (
+            x0 as f64 + 8.0,
+            y0 as f64 + 8.0,
+            x1 as f64 - 8.0,
+            y1 as f64 - 8.0,
+        );
+        let moves = plan::order(&l.initial, &l.goal, &l.fixed, self.gap, bounds).map_err(failed)?;
+        let verdict = &s.verdicts[s.chosen];
+        let objects = d
+            .objects
+            .iter()
+            .enumerate()
+            .map(|(k, o)| {
+                let (i, g) = (l.initial[k], l.goal[k]);
+                PlanObject {
+                    id: k,
+                    label: o.noun.clone(),
+                    movable: o.movable,
+                    initial_px: PixelPoint { x: i.x, y: i.y },
+                    goal_px: PixelPoint { x: g.x, y: g.y },
+                    rotation: wrap(g.angle - i.angle),
+                    similarity: s.matches[k].map_or(0.0, |j| verdict.similarity[k][j]),
+                    initial_world: p.initial[k],
+                    goal_world: p.goal[k],
+                }
+            })
+            .collect();
+        let at = |f: &Footprint, k: usize| -> Result<Pose3, OperatorError> {
+            // The grasp point moves with the object: rotate its offset from the centroid.
+            let (gu, gv) = p.grasp_px[k];
+            let i = l.initial[k];
+            let (dx, dy) = (gu - i.x, -(gv - i.y));
+            let (sn, cs) = (f.angle - i.angle).sin_cos();
+            let (u, v) = (f.x + cs * dx - sn * dy, f.y - (sn * dx + cs * dy));
+            let w = p.projector.pose(u, v, f.angle).map_err(failed)?;
+            let table = p.projector.to_base(u, v).map_err(failed)?;
+            Ok(Pose3 {
+                x: w.x,
+                y: w.y,
+                z: table.z + p.grasp_height[k],
+                yaw: w.yaw,
+            })
+        };
+        let steps = moves
+            .iter()
+            .map(|m| {
+                Ok(PlanStep {
+                    object: m.object,
+                    pick: at(&m.from, m.object)?,
+                    place: at(&m.to, m.object)?,
+                    intermediate: m.intermediate,
+                })
+            })
+            .collect::<Result<Vec<_>, OperatorError>>()?;
+        ctx.send(
+            "plan",
+            &Plan {
+                objects,
+                steps,
+                assumed_camera: p.projector.assumed,
+            },
+        )
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    use std::f64::consts::PI;
+    (a + PI).rem_euclid(2.0 * PI) - PI
+}
+
+pub(super) fn register(r: &mut Registry) {
+    use ParamKind::*;
+    r
+    .register(OperatorSpec {
+        name: "pose",
+        summary: "per object: rescale, multi-start ICP, photometric choice among symmetric fits",
+        inputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Frame>("rgb"), PortSpec::of::<Described>("described")],
+        outputs: vec![PortSpec::of::<Transforms>("transforms")],
+        params: vec![
+            param("starts", Int, Some("8"), "ICP starting angles spread over the full turn"),
+            param("trim", Float, Some("0.9"), "share of ICP correspondences kept (the rest are outliers)"),
+        ],
+        build: |p| {
+            let trim = p.f64("trim")?;
+            if !(0.1..=1.0).contains(&trim) {
+                return Err(param_err("trim", "must be between 0.1 and 1"));
+            }
+            Ok(Box::new(PoseNode(pose::Params {
+                starts: p.i64("starts")?.clamp(1, 64) as usize,
+                trim,
+                ..pose::Params::default()
+            })))
+        },
+    })
+    .register(OperatorSpec {
+        name: "layout",
+        summary: "goal footprints: size-mismatch spacing without collisions, or a baseline",
+        inputs: vec![PortSpec::of::<Transforms>("transforms"), PortSpec::of::<Described>("described")],
+        outputs: vec![PortSpec::of::<Layout>("layout")],
+        params: vec![
+            param("mode", Text, Some("dall-e-bot"), "dall-e-bot, rand-no-coll or geometric"),
+            param("gap", Float, Some("4"), "least distance between objects, pixels"),
+        ],
+        build: |p| {
+            let mode = p.text("mode")?.to_owned();
+            if !["dall-e-bot", "rand-no-coll", "geometric"].contains(&mode.as_str()) {
+                return Err(param_err("mode", format!("unknown mode `{mode}`: use dall-e-bot, rand-no-coll or geometric")));
+            }
+            Ok(Box::new(LayoutNode { mode, gap: p.f64("gap")? }))
+        },
+    })
+    .register(OperatorSpec {
+        name: "project",
+        summary: "pixels to the robot base frame through the table plane fitted to depth",
+        inputs: vec![
+            PortSpec::of::<Layout>("layout"),
+            PortSpec::of::<Frame>("depth"),
+            PortSpec::of::<CameraInfo>("info"),
+            PortSpec::of::<Described>("described"),
+        ],
+        outputs: vec![PortSpec::of::<Projected>("projected")],
+        params: vec![],
+        build: |_| Ok(Box::new(ProjectNode)),
+    })
+    .register(OperatorSpec {
+        name: "plan",
+        summary: "orders the pick-and-place steps (blockers set aside first), grasp points inside masks",
+        inputs: vec![
+            PortSpec::of::<Projected>("projected"),
+            PortSpec::of::<Layout>("layout"),
+            PortSpec::of::<Described>("described"),
+            PortSpec::of::<Selected>("selected"),
+        ],
+        outputs: vec![PortSpec::of::<Plan>("plan")],
+        params: vec![param("gap", Float, Some("4"), "least distance between objects, pixels")],
+        build: |p| Ok(Box::new(PlanNode { gap: p.f64("gap")? })),
+    });
+}

@@ -1,0 +1,57 @@
+//! The sink: writes plan.json and the HTML report.
+
+use super::*;
+
+struct ReportNode {
+    out: String,
+}
+
+impl Operator for ReportNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let parts = crate::report::Parts {
+            initial: rgb,
+            info: ctx.require("info")?,
+            described: ctx.require("described")?,
+            prompted: ctx.require("prompted")?,
+            candidates: ctx.require("candidates")?,
+            selected: ctx.require("selected")?,
+            transforms: ctx.require("transforms")?,
+            layout: ctx.require("layout")?,
+            plan: ctx.require("plan")?,
+        };
+        crate::report::write(Path::new(&self.out), &parts).map_err(failed)?;
+        ctx.send("written", &self.out.clone())
+    }
+}
+
+pub(super) fn register(r: &mut Registry) {
+    use ParamKind::*;
+    r.register(OperatorSpec {
+        name: "report",
+        summary: "sink: writes plan.json and a self-contained HTML report",
+        inputs: vec![
+            PortSpec::of::<Plan>("plan"),
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<CameraInfo>("info"),
+            PortSpec::of::<Described>("described"),
+            PortSpec::of::<Prompted>("prompted"),
+            PortSpec::of::<Candidates>("candidates"),
+            PortSpec::of::<Selected>("selected"),
+            PortSpec::of::<Transforms>("transforms"),
+            PortSpec::of::<Layout>("layout"),
+        ],
+        outputs: vec![PortSpec::of::<String>("written")],
+        params: vec![param(
+            "out",
+            Text,
+            Some("out"),
+            "folder for plan.json and report.html",
+        )],
+        build: |p| {
+            Ok(Box::new(ReportNode {
+                out: p.text("out")?.to_owned(),
+            }))
+        },
+    });
+}

@@ -1,0 +1,345 @@
+//! The run report: one self-contained HTML file (images inlined) with the initial image and
+//! its objects, the prompt and inpainting mask, every candidate with its verdict, the chosen
+//! goal with the matches, each object's transform, the plan and the planned arrangement
+//! rendered; and `plan.json` beside it.
+
+use crate::layout::Footprint;
+use crate::messages::*;
+use base64::Engine;
+use image::RgbImage;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Everything the report shows.
+pub struct Parts {
+    pub initial: RgbImage,
+    pub info: CameraInfo,
+    pub described: Described,
+    pub prompted: Prompted,
+    pub candidates: Candidates,
+    pub selected: Selected,
+    pub transforms: Transforms,
+    pub layout: Layout,
+    pub plan: Plan,
+}
+
+fn data_url(png: &[u8]) -> String {
+    format!(
+        "data:image/png;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(png)
+    )
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// An image with numbered markers at points (SVG over the picture).
+fn figure(png: &[u8], w: u32, h: u32, marks: &[(f64, f64, String)], caption: &str) -> String {
+    let mut svg = format!(
+        "<figure><svg viewBox=\"0 0 {w} {h}\" width=\"{}\"><image href=\"{}\" width=\"{w}\" height=\"{h}\"/>",
+        w.min(420),
+        data_url(png)
+    );
+    for (x, y, label) in marks {
+        let _ = write!(
+            svg,
+            "<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"14\" fill=\"#fff\" fill-opacity=\"0.8\" stroke=\"#c00\" stroke-width=\"3\"/><text x=\"{x:.1}\" y=\"{:.1}\" font-size=\"16\" text-anchor=\"middle\" font-family=\"sans-serif\">{}</text>",
+            y + 5.0,
+            escape(label)
+        );
+    }
+    let _ = write!(
+        svg,
+        "</svg><figcaption>{}</figcaption></figure>",
+        escape(caption)
+    );
+    svg
+}
+
+/// The planned final arrangement: movable objects lifted out of the initial image (their
+/// places filled with the table's median colour) and put down at their goal footprints.
+pub fn render_arrangement(initial: &RgbImage, d: &Described, l: &Layout) -> RgbImage {
+    let (w, h) = initial.dimensions();
+    let mut out = initial.clone();
+    let mut table: [Vec<u8>; 3] = Default::default();
+    for (u, v, p) in initial.enumerate_pixels() {
+        if u % 3 == 0
+            && v % 3 == 0
+            && d.table.get(u as i64, v as i64)
+            && !d.objects.iter().any(|o| o.mask.get(u as i64, v as i64))
+        {
+            for k in 0..3 {
+                table[k].push(p.0[k]);
+            }
+        }
+    }
+    let median = table.map(|mut c| {
+        c.sort_unstable();
+        c.get(c.len() / 2).copied().unwrap_or(128)
+    });
+    let moving: Vec<usize> = (0..d.objects.len()).filter(|&k| !l.fixed[k]).collect();
+    for &k in &moving {
+        for (u, v) in d.objects[k].mask.pixels() {
+            out.put_pixel(u, v, image::Rgb(median));
+        }
+    }
+    for &k in &moving {
+        let (i, g): (Footprint, Footprint) = (l.initial[k], l.goal[k]);
+        let (s, c) = (g.angle - i.angle).sin_cos();
+        let r = i.half_length.hypot(i.half_width).ceil() as i64 + 2;
+        for dv in -r..=r {
+            for du in -r..=r {
+                let (u, v) = (g.x.round() as i64 + du, g.y.round() as i64 + dv);
+                if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
+                    continue;
+                }
+                // Back to the initial image: undo the rotation (y grows downwards).
+                let (x, y) = (u as f64 + 0.5 - g.x, -(v as f64 + 0.5 - g.y));
+                let (bx, by) = (c * x + s * y, -s * x + c * y);
+                let (su, sv) = ((i.x + bx).floor() as i64, (i.y - by).floor() as i64);
+                if d.objects[k].mask.get(su, sv) {
+                    out.put_pixel(u as u32, v as u32, *initial.get_pixel(su as u32, sv as u32));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The report's HTML.
+pub fn html(p: &Parts) -> String {
+    let (w, h) = p.initial.dimensions();
+    let d = &p.described;
+    let mut s = String::from(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>dallebot run</title><style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}figure{display:inline-block;margin:.4em;vertical-align:top}figcaption{max-width:420px;font-size:90%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}.fail{color:#a00}.pass{color:#070}</style></head><body><h1>dallebot run</h1>",
+    );
+    let _ = write!(
+        s,
+        "<p>Source: {}. Camera: {}.</p>",
+        escape(&p.info.source),
+        if p.info.assumed {
+            "the documented default (assumed)"
+        } else {
+            "measured"
+        }
+    );
+    let marks: Vec<(f64, f64, String)> = d
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let (x, y) = o.mask.centroid();
+            (x, y, k.to_string())
+        })
+        .collect();
+    s.push_str("<h2>Initial scene</h2>");
+    s.push_str(&figure(
+        &png(&p.initial),
+        w,
+        h,
+        &marks,
+        "the initial image and the objects found",
+    ));
+    s.push_str("<table><tr><th>object</th><th>noun</th><th>caption</th><th>movable</th><th>area px</th></tr>");
+    for (k, o) in d.objects.iter().enumerate() {
+        let _ = write!(
+            s,
+            "<tr><td>{k}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            escape(&o.noun),
+            escape(&d.captions[k]),
+            o.movable,
+            o.mask.area()
+        );
+    }
+    s.push_str("</table><h2>Prompt and inpainting mask</h2>");
+    let _ = write!(s, "<p><q>{}</q></p>", escape(&p.prompted.prompt));
+    let white = p.prompted.mask.to_white();
+    let mut mask_png = std::io::Cursor::new(Vec::new());
+    let _ = white.write_to(&mut mask_png, image::ImageFormat::Png);
+    s.push_str(&figure(
+        mask_png.get_ref(),
+        w,
+        h,
+        &[],
+        "white: the generator may paint; black: kept",
+    ));
+    let _ = write!(s, "<h2>Candidates (batch {})</h2>", p.candidates.attempt);
+    for (k, img) in p.candidates.images.iter().enumerate() {
+        let v = p.selected.verdicts.iter().find(|v| v.candidate == k);
+        let verdict = match v.and_then(|v| v.rejected.as_ref()) {
+            Some(r) => format!("rejected: {r}"),
+            None => format!(
+                "passed, similarity {:.3}{}",
+                v.map_or(0.0, |v| v.score),
+                if k == p.selected.chosen {
+                    " — chosen"
+                } else {
+                    ""
+                }
+            ),
+        };
+        let injected = p.candidates.injected_failures[k]
+            .as_ref()
+            .map_or(String::new(), |f| format!(" (deliberate defect: {f})"));
+        s.push_str(&figure(
+            img,
+            w,
+            h,
+            &[],
+            &format!(
+                "{k}: {} — {verdict}{injected}",
+                p.candidates.arrangements[k]
+            ),
+        ));
+    }
+    s.push_str("<h2>Chosen goal and matches</h2>");
+    let goal_marks: Vec<(f64, f64, String)> = p
+        .selected
+        .matches
+        .iter()
+        .enumerate()
+        .filter_map(|(i, m)| m.map(|j| (i, j)))
+        .map(|(i, j)| {
+            let (x, y) = p.selected.goal_objects[j].mask.centroid();
+            (x, y, i.to_string())
+        })
+        .collect();
+    s.push_str(&figure(
+        &p.selected.goal,
+        w,
+        h,
+        &goal_marks,
+        "the chosen image; each number is the real object matched there",
+    ));
+    s.push_str("<table><tr><th>object</th><th>noun</th><th>goal x px</th><th>goal y px</th><th>rotation deg</th><th>scale</th><th>fit IoU</th></tr>");
+    for (k, t) in p.transforms.transforms.iter().enumerate() {
+        match t {
+            Some(t) => {
+                let _ = write!(
+                    s,
+                    "<tr><td>{k}</td><td>{}</td><td>{:.1}</td><td>{:.1}</td><td>{:.1}</td><td>{:.3}</td><td>{:.3}</td></tr>",
+                    escape(&d.objects[k].noun),
+                    t.goal_x,
+                    t.goal_y,
+                    t.rotation.to_degrees(),
+                    t.scale,
+                    t.fit
+                );
+            }
+            None => {
+                let _ = write!(
+                    s,
+                    "<tr><td>{k}</td><td>{}</td><td colspan=\"5\">not matched</td></tr>",
+                    escape(&d.objects[k].noun)
+                );
+            }
+        }
+    }
+    let _ = write!(
+        s,
+        "</table><h2>Planned arrangement ({})</h2>",
+        escape(&p.layout.mode)
+    );
+    let arranged = render_arrangement(&p.initial, d, &p.layout);
+    let final_marks: Vec<(f64, f64, String)> = p
+        .layout
+        .goal
+        .iter()
+        .enumerate()
+        .map(|(k, g)| (g.x, g.y, k.to_string()))
+        .collect();
+    s.push_str(&figure(
+        &png(&arranged),
+        w,
+        h,
+        &final_marks,
+        "the real objects at their goal poses",
+    ));
+    s.push_str("<table><tr><th>step</th><th>object</th><th>pick x, y, z m</th><th>pick yaw deg</th><th>place x, y, z m</th><th>place yaw deg</th><th>intermediate</th></tr>");
+    for (n, st) in p.plan.steps.iter().enumerate() {
+        let _ = write!(
+            s,
+            "<tr><td>{n}</td><td>{} {}</td><td>{:.3}, {:.3}, {:.3}</td><td>{:.1}</td><td>{:.3}, {:.3}, {:.3}</td><td>{:.1}</td><td>{}</td></tr>",
+            st.object,
+            escape(&d.objects[st.object].noun),
+            st.pick.x,
+            st.pick.y,
+            st.pick.z,
+            st.pick.yaw.to_degrees(),
+            st.place.x,
+            st.place.y,
+            st.place.z,
+            st.place.yaw.to_degrees(),
+            st.intermediate
+        );
+    }
+    s.push_str("</table></body></html>\n");
+    s
+}
+
+/// The plan in a few lines for a terminal: each object's move, then the steps.
+pub fn summary(p: &Parts) -> String {
+    let mut s = format!("prompt: \"{}\"\n", p.prompted.prompt);
+    let chosen = &p.selected.verdicts[p.selected.chosen];
+    let _ = writeln!(
+        s,
+        "goal: candidate {} of batch {} (similarity {:.3}; {} of {} candidates passed)",
+        p.selected.chosen,
+        p.selected.attempt,
+        chosen.score,
+        p.selected
+            .verdicts
+            .iter()
+            .filter(|v| v.rejected.is_none())
+            .count(),
+        p.selected.verdicts.len()
+    );
+    for o in &p.plan.objects {
+        let (i, g) = (o.initial_world, o.goal_world);
+        let _ = writeln!(
+            s,
+            "  {:>2} {:<9} ({:.3}, {:.3}) m -> ({:.3}, {:.3}) m, turn {:+.0} deg{}",
+            o.id,
+            o.label,
+            i.x,
+            i.y,
+            g.x,
+            g.y,
+            o.rotation.to_degrees(),
+            if o.movable { "" } else { " (stationary)" }
+        );
+    }
+    let _ = writeln!(
+        s,
+        "{} pick-and-place steps{}",
+        p.plan.steps.len(),
+        if p.plan.assumed_camera {
+            "; world poses from the assumed default camera"
+        } else {
+            ""
+        }
+    );
+    s
+}
+
+/// Writes `report.html`, `plan.json`, the chosen `goal.png` and `summary.txt` into `dir`.
+pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create `{}`: {e}", dir.display()))?;
+    let plan = serde_json::to_string_pretty(&p.plan).expect("a plan serialises");
+    let path = dir.join("plan.json");
+    std::fs::write(&path, plan).map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    let path = dir.join("report.html");
+    std::fs::write(&path, html(p))
+        .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    let path = dir.join("goal.png");
+    std::fs::write(&path, &p.selected.goal)
+        .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    let path = dir.join("summary.txt");
+    std::fs::write(&path, summary(p))
+        .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    Ok(())
+}
