@@ -64,9 +64,13 @@ pub fn fixture(path: &Path, df: &Dataflow) -> Result<Recording, HarnessError> {
         // Written aside and renamed, so that no reader ever sees half a file.
         let fresh = path.with_extension(format!("mcap.{}.tmp", std::process::id()));
         run_recorded(df, &fresh, Default::default(), RecordOptions::default()).map_err(
-            |source| HarnessError::Regenerate {
-                path: shown.clone(),
-                source: Box::new(source),
+            |source| {
+                // A failed run leaves no half-written fixture behind.
+                let _ = std::fs::remove_file(&fresh);
+                HarnessError::Regenerate {
+                    path: shown.clone(),
+                    source: Box::new(source),
+                }
             },
         )?;
         std::fs::rename(&fresh, path).map_err(|source| HarnessError::Record {

@@ -254,4 +254,35 @@ mod tests {
         assert_eq!(frame_depth(&depth_frame(&d)).unwrap(), d);
         assert!(frame_rgb(&depth_frame(&d)).is_err());
     }
+
+    #[test]
+    fn a_selection_with_rejected_candidates_round_trips_through_bincode() {
+        use crate::select::Rejection;
+        use dallebot_shm::Payload;
+        let verdict = |rejected| Verdict {
+            candidate: 0,
+            found: 2,
+            rejected,
+            similarity: vec![vec![0.5, 0.25]],
+            matches: vec![Some(1)],
+            score: 0.25,
+        };
+        let s = Selected {
+            attempt: 1,
+            verdicts: vec![
+                verdict(Some(Rejection::WrongCount {
+                    expected: 3,
+                    found: 2,
+                })),
+                verdict(Some(Rejection::Overlap { a: 0, b: 1 })),
+                verdict(None),
+            ],
+            chosen: 2,
+            goal: vec![1, 2, 3],
+            goal_objects: Vec::new(),
+            matches: vec![Some(0)],
+        };
+        let bytes = s.encode_bytes().unwrap();
+        assert_eq!(Selected::decode_bytes(&bytes).unwrap(), s);
+    }
 }

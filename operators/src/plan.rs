@@ -20,7 +20,7 @@ pub struct Move {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PlanError {
     #[error(
-        "object {object} blocks the others' goals and there is no free place on the table to set it aside"
+        "the objects block each other's goals (object {object} among them) and none of them has a free place on the table to be set aside"
     )]
     NoFreePlace { object: usize },
 }
@@ -72,21 +72,29 @@ pub fn order(
             done[j] = true;
             continue;
         }
-        // A cycle: set aside the first remaining object that stands on a remaining goal.
-        let blocker = (0..n)
+        // A cycle: set aside one of the remaining objects that stand on a remaining goal,
+        // the smallest first (it most likely finds a free place), at most twice each.
+        let mut blockers: Vec<usize> = (0..n)
             .filter(|&j| !done[j])
-            .find(|&j| {
+            .filter(|&j| {
                 (0..n).any(|i| {
                     i != j && !done[i] && penetration(&goal[i], &current[j], gap).is_some()
                 })
             })
-            .unwrap_or(k);
-        set_aside[blocker] += 1;
-        if set_aside[blocker] > 2 {
-            return Err(PlanError::NoFreePlace { object: blocker });
+            .collect();
+        if blockers.is_empty() {
+            blockers.push(k);
         }
-        let spot = free_place(blocker, &current, goal, &done, gap, bounds)
-            .ok_or(PlanError::NoFreePlace { object: blocker })?;
+        let area = |j: usize| current[j].half_length * current[j].half_width;
+        blockers.sort_by(|&a, &b| area(a).total_cmp(&area(b)));
+        let (blocker, spot) = blockers
+            .iter()
+            .filter(|&&j| set_aside[j] < 2)
+            .find_map(|&j| free_place(j, &current, goal, &done, gap, bounds).map(|s| (j, s)))
+            .ok_or(PlanError::NoFreePlace {
+                object: blockers[0],
+            })?;
+        set_aside[blocker] += 1;
         moves.push(Move {
             object: blocker,
             from: current[blocker],
@@ -204,6 +212,23 @@ mod tests {
         let moves = order(&initial, &goal, &fixed, 2.0, TABLE).unwrap();
         assert_eq!(moves.len(), 3);
         assert!(moves[0].intermediate);
+        check(&initial, &goal, &fixed, &moves);
+    }
+
+    #[test]
+    fn when_the_big_one_cannot_be_set_aside_the_small_one_is() {
+        // A plate and a fork swap places on a table with room beside them only for a fork.
+        let plate = |x| Footprint {
+            half_length: 140.0,
+            half_width: 140.0,
+            ..fp(x, 150.0)
+        };
+        let initial = vec![plate(150.0), fp(450.0, 150.0)];
+        let goal = vec![plate(450.0), fp(150.0, 150.0)];
+        let fixed = vec![false; 2];
+        let table = (0.0, 0.0, 640.0, 300.0);
+        let moves = order(&initial, &goal, &fixed, 2.0, table).unwrap();
+        assert_eq!((moves[0].object, moves[0].intermediate), (1, true));
         check(&initial, &goal, &fixed, &moves);
     }
 

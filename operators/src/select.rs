@@ -19,7 +19,7 @@ pub struct Seen {
 
 /// Why a candidate was not used.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "reason", rename_all = "snake_case")]
+#[serde(rename_all = "snake_case")]
 pub enum Rejection {
     WrongCount { expected: usize, found: usize },
     Overlap { a: usize, b: usize },
@@ -29,7 +29,8 @@ impl std::fmt::Display for Rejection {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Rejection::WrongCount { expected, found } => {
-                write!(f, "{found} objects where the scene has {expected}")
+                let s = if *found == 1 { "" } else { "s" };
+                write!(f, "{found} object{s} found where the scene has {expected}")
             }
             Rejection::Overlap { a, b } => write!(f, "objects {a} and {b} overlap"),
         }
