@@ -106,8 +106,8 @@ pub fn order(
     Ok(moves)
 }
 
-/// The free place nearest to object `k`: not touching any object where it now is, nor any
-/// goal of the objects still to move.
+/// The free place nearest to object `k` (as it stands, else turned square to the table):
+/// not touching any object where it now is, nor any goal of the objects still to move.
 fn free_place(
     k: usize,
     current: &[Footprint],
@@ -117,24 +117,33 @@ fn free_place(
     bounds: Bounds,
 ) -> Option<Footprint> {
     let me = current[k];
-    let (ex, ey) = me.extent();
     let step = 8.0;
     let mut best: Option<(f64, Footprint)> = None;
-    let mut y = bounds.1 + ey;
-    while y <= bounds.3 - ey {
-        let mut x = bounds.0 + ex;
-        while x <= bounds.2 - ex {
-            let cand = Footprint { x, y, ..me };
-            let clear = (0..current.len())
-                .all(|j| j == k || penetration(&cand, &current[j], gap).is_none())
-                && (0..goal.len()).all(|j| done[j] || penetration(&cand, &goal[j], gap).is_none());
-            let d = (x - me.x).hypot(y - me.y);
-            if clear && best.is_none_or(|(b, _)| d < b) {
-                best = Some((d, cand));
+    // As it stands, else turned square to the table (a long diagonal object needs a big
+    // free box as it is, a narrow one turned).
+    for angle in [me.angle, 0.0, std::f64::consts::FRAC_PI_2] {
+        let turned = Footprint { angle, ..me };
+        let (ex, ey) = turned.extent();
+        let mut y = bounds.1 + ey;
+        while y <= bounds.3 - ey {
+            let mut x = bounds.0 + ex;
+            while x <= bounds.2 - ex {
+                let cand = Footprint { x, y, ..turned };
+                let clear = (0..current.len())
+                    .all(|j| j == k || penetration(&cand, &current[j], gap).is_none())
+                    && (0..goal.len())
+                        .all(|j| done[j] || penetration(&cand, &goal[j], gap).is_none());
+                let d = (x - me.x).hypot(y - me.y);
+                if clear && best.is_none_or(|(b, _)| d < b) {
+                    best = Some((d, cand));
+                }
+                x += step;
             }
-            x += step;
+            y += step;
         }
-        y += step;
+        if best.is_some() {
+            break;
+        }
     }
     best.map(|(_, f)| f)
 }

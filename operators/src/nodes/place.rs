@@ -43,6 +43,17 @@ pub fn footprint(mask: &Mask) -> Footprint {
     }
 }
 
+/// The indices of the objects that are not supports (stationary objects others may be put
+/// on).
+fn not_supports(d: &Described) -> Vec<usize> {
+    (0..d.objects.len()).filter(|&k| d.objects[k].movable).collect()
+}
+
+/// The items of `v` at `keep`.
+fn pick<T: Copy>(v: &[T], keep: &[usize]) -> Vec<T> {
+    keep.iter().map(|&k| v[k]).collect()
+}
+
 struct LayoutNode {
     mode: String,
     gap: f64,
@@ -79,22 +90,35 @@ impl Operator for LayoutNode {
                 None => *f,
             })
             .collect();
-        let goal = match self.mode.as_str() {
+        // Stationary objects are supports: others may be put on them (fruit in the basket),
+        // so they take no part in collisions; unmatched objects stay and are obstacles.
+        let keep = not_supports(&d);
+        let (fixed_k, initial_k, goals_k) = (
+            pick(&fixed, &keep),
+            pick(&initial, &keep),
+            pick(&goals, &keep),
+        );
+        let goal_k = match self.mode.as_str() {
             "dall-e-bot" => {
                 let scales: Vec<f64> = t
                     .transforms
                     .iter()
                     .map(|t| t.map_or(1.0, |t| t.scale))
                     .collect();
-                layout::correct_size_mismatch(&goals, &scales, &fixed, self.gap, bounds)
+                let scales = pick(&scales, &keep);
+                layout::correct_size_mismatch(&goals_k, &scales, &fixed_k, self.gap, bounds)
             }
             "rand-no-coll" => {
-                layout::random_no_collision(&initial, &fixed, self.gap, bounds, ctx.rng())
+                layout::random_no_collision(&initial_k, &fixed_k, self.gap, bounds, ctx.rng())
             }
-            "geometric" => layout::geometric(&initial, &fixed, self.gap, bounds),
+            "geometric" => layout::geometric(&initial_k, &fixed_k, self.gap, bounds),
             other => return Err(param_err("mode", format!("unknown mode `{other}`"))),
         }
         .map_err(failed)?;
+        let mut goal = initial.clone();
+        for (g, &k) in goal_k.into_iter().zip(&keep) {
+            goal[k] = g;
+        }
         ctx.send(
             "layout",
             &Layout {
@@ -164,7 +188,19 @@ impl Operator for PlanNode {
             x1 as f64 - 8.0,
             y1 as f64 - 8.0,
         );
-        let moves = plan::order(&l.initial, &l.goal, &l.fixed, self.gap, bounds).map_err(failed)?;
+        // Supports neither move nor block (see layout).
+        let keep = not_supports(&d);
+        let mut moves = plan::order(
+            &pick(&l.initial, &keep),
+            &pick(&l.goal, &keep),
+            &pick(&l.fixed, &keep),
+            self.gap,
+            bounds,
+        )
+        .map_err(failed)?;
+        for m in &mut moves {
+            m.object = keep[m.object];
+        }
         let verdict = &s.verdicts[s.chosen];
         let objects = d
             .objects
