@@ -108,7 +108,11 @@ fn take(left: &mut Vec<Class>, c: Class) -> bool {
 }
 
 /// The arrangement a person would make of these objects: its name and the spots.
-fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
+fn arrange(
+    req: &Request,
+    size: &dyn Fn(Class) -> (f64, f64),
+    rng: &mut dyn rand::RngCore,
+) -> (String, Vec<Spot>) {
     let mpp = req.metres_per_pixel;
     let (u0, v0, u1, v1) = editable_box(req.mask);
     let (cu, cv) = (
@@ -129,7 +133,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             "place setting"
         });
         take(&mut left, Class::Plate);
-        let (pl, _) = size_px(Class::Plate, mpp);
+        let (pl, _) = size(Class::Plate);
         spots.push(Spot {
             class: Class::Plate,
             u: cu,
@@ -142,7 +146,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
         let mut x_left = pl / 2.0 + gap;
         for c in [Class::Knife, Class::Spoon] {
             if take(&mut left, c) {
-                let (_, w) = size_px(c, mpp);
+                let (_, w) = size(c);
                 spots.push(Spot {
                     class: c,
                     u: cu + side * (x_right + w / 2.0),
@@ -153,7 +157,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             }
         }
         while take(&mut left, Class::Fork) {
-            let (_, w) = size_px(Class::Fork, mpp);
+            let (_, w) = size(Class::Fork);
             spots.push(Spot {
                 class: Class::Fork,
                 u: cu - side * (x_left + w / 2.0),
@@ -164,7 +168,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
         }
         for c in [Class::Mug, Class::Bowl] {
             if take(&mut left, c) {
-                let (l, _) = size_px(c, mpp);
+                let (l, _) = size(c);
                 spots.push(Spot {
                     class: c,
                     u: cu + side * (pl / 2.0 + l / 2.0),
@@ -176,7 +180,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
     } else if has(Class::Keyboard) {
         name.push("desk");
         take(&mut left, Class::Keyboard);
-        let (kl, kw) = size_px(Class::Keyboard, mpp);
+        let (kl, kw) = size(Class::Keyboard);
         let kv = cv + kw * 0.6;
         spots.push(Spot {
             class: Class::Keyboard,
@@ -185,7 +189,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             theta: 0.0,
         });
         if take(&mut left, Class::Mouse) {
-            let (_, mw) = size_px(Class::Mouse, mpp);
+            let (_, mw) = size(Class::Mouse);
             spots.push(Spot {
                 class: Class::Mouse,
                 u: cu + kl / 2.0 + gap + mw / 2.0,
@@ -194,7 +198,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             });
         }
         if take(&mut left, Class::Mug) {
-            let (ml, _) = size_px(Class::Mug, mpp);
+            let (ml, _) = size(Class::Mug);
             spots.push(Spot {
                 class: Class::Mug,
                 u: cu + kl / 2.0 + ml / 2.0,
@@ -203,7 +207,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             });
         }
         if take(&mut left, Class::Tablet) {
-            let (tl, tw) = size_px(Class::Tablet, mpp);
+            let (tl, tw) = size(Class::Tablet);
             spots.push(Spot {
                 class: Class::Tablet,
                 u: cu - kl / 2.0 + tl / 2.0,
@@ -231,7 +235,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
         let mut along = -((fruit.len() as f64 - 1.0) / 2.0);
         for f in fruit {
             take(&mut left, f);
-            let (fl, fw) = size_px(f, mpp);
+            let (fl, fw) = size(f);
             let pitch = if f == Class::Banana { fw } else { fl } + gap * 0.3;
             let off = along * pitch.max(0.08 / mpp);
             spots.push(Spot {
@@ -249,7 +253,7 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
         let per_row = 4usize;
         let lowest = spots
             .iter()
-            .map(|s| s.v + size_px(s.class, mpp).0 / 2.0)
+            .map(|s| s.v + size(s.class).0 / 2.0)
             .fold(f64::MIN, f64::max);
         let top = if spots.is_empty() {
             cv - 0.05 / mpp
@@ -257,12 +261,12 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             lowest + gap
         };
         for (r, row) in left.chunks(per_row).enumerate() {
-            let total: f64 = row.iter().map(|&c| size_px(c, mpp).1).sum::<f64>()
-                + gap * (row.len() as f64 - 1.0);
+            let total: f64 =
+                row.iter().map(|&c| size(c).1).sum::<f64>() + gap * (row.len() as f64 - 1.0);
             let mut u = cu - total / 2.0;
-            let row_h = row.iter().map(|&c| size_px(c, mpp).0).fold(0.0, f64::max);
+            let row_h = row.iter().map(|&c| size(c).0).fold(0.0, f64::max);
             for &c in row {
-                let (_, w) = size_px(c, mpp);
+                let (_, w) = size(c);
                 spots.push(Spot {
                     class: c,
                     u: u + w / 2.0,
@@ -273,6 +277,10 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
             }
         }
     }
+    let in_basket = |s: &Spot| {
+        name.contains(&"fruit in the basket")
+            && matches!(s.class, Class::Apple | Class::Orange | Class::Banana)
+    };
     // A person never lays things out exactly: a small tilt of the whole arrangement.
     let tilt: f64 = rng.random_range(-0.08..0.08);
     let (st, ct) = tilt.sin_cos();
@@ -280,15 +288,46 @@ fn arrange(req: &Request, rng: &mut dyn rand::RngCore) -> (String, Vec<Spot>) {
     let k = spots.len().max(1) as f64;
     let (mu, mv) = (mu / k, mv / k);
     for s in &mut spots {
-        if name.contains(&"fruit in the basket")
-            && matches!(s.class, Class::Apple | Class::Orange | Class::Banana)
-        {
+        if in_basket(s) {
             continue;
         }
         let (du, dv) = (s.u - mu, s.v - mv);
         s.u = mu + ct * du + st * dv;
         s.v = mv - st * du + ct * dv;
         s.theta += tilt;
+    }
+    // Keep it on the table: shift everything but the fruit in the basket into the editable
+    // box (centred where it is too big, and then it may well fail selection).
+    let (mut lo_u, mut lo_v, mut hi_u, mut hi_v) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for s in spots.iter().filter(|s| !in_basket(s)) {
+        let (l, w) = size(s.class);
+        let (sn, cs) = s.theta.sin_cos();
+        let (eu, ev) = (
+            (cs.abs() * l + sn.abs() * w) / 2.0,
+            (sn.abs() * l + cs.abs() * w) / 2.0,
+        );
+        lo_u = lo_u.min(s.u - eu);
+        hi_u = hi_u.max(s.u + eu);
+        lo_v = lo_v.min(s.v - ev);
+        hi_v = hi_v.max(s.v + ev);
+    }
+    let into = |lo: f64, hi: f64, b0: f64, b1: f64| {
+        if hi - lo > b1 - b0 {
+            (b0 + b1 - lo - hi) / 2.0
+        } else {
+            (b0 - lo).max(0.0) + (b1 - hi).min(0.0)
+        }
+    };
+    if lo_u <= hi_u {
+        let m = gap * 0.5;
+        let (du, dv) = (
+            into(lo_u, hi_u, u0 + m, u1 - m),
+            into(lo_v, hi_v, v0 + m, v1 - m),
+        );
+        for s in spots.iter_mut().filter(|s| !in_basket(s)) {
+            s.u += du;
+            s.v += dv;
+        }
     }
     (name.join(" + "), spots)
 }
@@ -297,7 +336,24 @@ impl Imaginer for Procedural {
     fn imagine(&self, req: &Request, rng: &mut dyn rand::RngCore) -> Vec<Candidate> {
         (0..req.count)
             .map(|_| {
-                let (arrangement, mut spots) = arrange(req, rng);
+                // The instances to draw, first: the arrangement makes room for their sizes.
+                let pool: Vec<Instance> = req
+                    .movable
+                    .iter()
+                    .map(|&c| Instance::random(c, Style::Generated, rng))
+                    .collect();
+                let mpp = req.metres_per_pixel;
+                let size = |c: Class| {
+                    pool.iter()
+                        .filter(|i| i.class == c)
+                        .map(|i| {
+                            let (hl, hw) = i.half_extents();
+                            (2.0 * hl / mpp, 2.0 * hw / mpp)
+                        })
+                        .reduce(|a, b| (a.0.max(b.0), a.1.max(b.1)))
+                        .unwrap_or_else(|| size_px(c, mpp))
+                };
+                let (arrangement, mut spots) = arrange(req, &size, rng);
                 let mut injected = None;
                 if rng.random_bool(self.failure_rate.clamp(0.0, 1.0)) && !spots.is_empty() {
                     match rng.random_range(0..3) {
@@ -331,7 +387,7 @@ impl Imaginer for Procedural {
                         }
                     }
                 }
-                let image = paint(req, &spots, rng);
+                let image = paint(req, &spots, pool, rng);
                 Candidate {
                     arrangement,
                     injected_failure: injected,
@@ -346,7 +402,12 @@ impl Imaginer for Procedural {
 /// Paints the candidate: the initial image with the movable objects (grown by a margin, for
 /// their shadows) replaced by bare table copied from a clean patch nearby, then the new
 /// instances drawn into editable pixels. Kept pixels never change.
-fn paint(req: &Request, spots: &[Spot], rng: &mut dyn rand::RngCore) -> RgbImage {
+fn paint(
+    req: &Request,
+    spots: &[Spot],
+    mut pool: Vec<Instance>,
+    rng: &mut dyn rand::RngCore,
+) -> RgbImage {
     let (w, h) = (req.mask.width, req.mask.height);
     let mpp = req.metres_per_pixel;
     let mut img = req.initial.clone();
@@ -404,7 +465,11 @@ fn paint(req: &Request, spots: &[Spot], rng: &mut dyn rand::RngCore) -> RgbImage
         }
     }
     for s in spots {
-        let inst = Instance::random(s.class, Style::Generated, rng);
+        // The instance the arrangement was made for; a deliberate extra one is new.
+        let inst = match pool.iter().position(|i| i.class == s.class) {
+            Some(k) => pool.remove(k),
+            None => Instance::random(s.class, Style::Generated, rng),
+        };
         let pose = Pose2 {
             x: 0.0,
             y: 0.0,
@@ -466,6 +531,7 @@ fn table_colour(req: &Request) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layout::Footprint;
     use crate::prompt::{MaskParams, Region, inpaint_mask};
     use rand::SeedableRng;
 
@@ -536,6 +602,44 @@ mod tests {
     }
 
     #[test]
+    fn a_desk_of_big_instances_stays_on_the_table_with_room_between() {
+        let initial = RgbImage::from_pixel(700, 700, image::Rgb([150, 110, 70]));
+        let table = Mask::from_box(0, 0, 700, 700, |_, _| true);
+        let mask = inpaint_mask(700, 700, &table, &[], &MaskParams::default());
+        let movable = [Class::Keyboard, Class::Mouse, Class::Mug, Class::Tablet];
+        let req = request(&initial, &mask, &movable, &[]);
+        // As large as generated instances come out.
+        let big = |c: Class| {
+            let (l, w) = size_px(c, req.metres_per_pixel);
+            (l * 1.12, w * 1.12 * 1.08)
+        };
+        let (u0, v0, u1, v1) = editable_box(&mask);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..10 {
+            let (_, spots) = arrange(&req, &big, &mut rng);
+            let boxes: Vec<Footprint> = spots
+                .iter()
+                .map(|s| {
+                    let (l, w) = big(s.class);
+                    Footprint {
+                        x: s.u,
+                        y: s.v,
+                        angle: -s.theta,
+                        half_length: l / 2.0,
+                        half_width: w / 2.0,
+                    }
+                })
+                .collect();
+            for b in &boxes {
+                let (ex, ey) = b.extent();
+                assert!(b.x - ex >= u0 - 1.0 && b.x + ex <= u1 + 1.0, "{b:?}");
+                assert!(b.y - ey >= v0 - 1.0 && b.y + ey <= v1 + 1.0, "{b:?}");
+            }
+            assert_eq!(crate::layout::any_overlap(&boxes, 0.0), None, "{boxes:?}");
+        }
+    }
+
+    #[test]
     fn a_place_setting_puts_the_fork_left_and_the_knife_right() {
         let initial = RgbImage::from_pixel(700, 700, image::Rgb([150, 110, 70]));
         let table = Mask::from_box(0, 0, 700, 700, |_, _| true);
@@ -544,7 +648,8 @@ mod tests {
         let req = request(&initial, &mask, &movable, &[]);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for _ in 0..20 {
-            let (name, spots) = arrange(&req, &mut rng);
+            let nominal = |c: Class| size_px(c, req.metres_per_pixel);
+            let (name, spots) = arrange(&req, &nominal, &mut rng);
             let at = |c: Class| spots.iter().find(|s| s.class == c).unwrap().u;
             let (plate, fork, knife, spoon) = (
                 at(Class::Plate),

@@ -20,9 +20,9 @@ pub struct Move {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PlanError {
     #[error(
-        "the objects block each other's goals (object {object} among them) and none of them has a free place on the table to be set aside"
+        "objects {objects:?} stand on each other's goals and none of them has a free place on the table to be set aside meanwhile"
     )]
-    NoFreePlace { object: usize },
+    NoFreePlace { objects: Vec<usize> },
 }
 
 /// Moves smaller than this (pixels, radians) are not worth a pick.
@@ -91,8 +91,8 @@ pub fn order(
             .iter()
             .filter(|&&j| set_aside[j] < 2)
             .find_map(|&j| free_place(j, &current, goal, &done, gap, bounds).map(|s| (j, s)))
-            .ok_or(PlanError::NoFreePlace {
-                object: blockers[0],
+            .ok_or_else(|| PlanError::NoFreePlace {
+                objects: blockers.clone(),
             })?;
         set_aside[blocker] += 1;
         moves.push(Move {
@@ -106,8 +106,10 @@ pub fn order(
     Ok(moves)
 }
 
-/// The free place nearest to object `k` (as it stands, else turned square to the table):
-/// not touching any object where it now is, nor any goal of the objects still to move.
+/// A free place for object `k` (as it stands, else turned square to the table): touching no
+/// object where it now is, nor the goals of the objects it is in the way of; among those,
+/// the one on the fewest other remaining goals (none, where the table allows), then the
+/// nearest.
 fn free_place(
     k: usize,
     current: &[Footprint],
@@ -117,10 +119,14 @@ fn free_place(
     bounds: Bounds,
 ) -> Option<Footprint> {
     let me = current[k];
+    let remaining: Vec<usize> = (0..goal.len()).filter(|&j| !done[j] && j != k).collect();
+    let freed: Vec<usize> = remaining
+        .iter()
+        .copied()
+        .filter(|&j| penetration(&goal[j], &me, gap).is_some())
+        .collect();
     let step = 8.0;
-    let mut best: Option<(f64, Footprint)> = None;
-    // As it stands, else turned square to the table (a long diagonal object needs a big
-    // free box as it is, a narrow one turned).
+    let mut best: Option<((usize, f64), Footprint)> = None;
     for angle in [me.angle, 0.0, std::f64::consts::FRAC_PI_2] {
         let turned = Footprint { angle, ..me };
         let (ex, ey) = turned.extent();
@@ -129,19 +135,21 @@ fn free_place(
             let mut x = bounds.0 + ex;
             while x <= bounds.2 - ex {
                 let cand = Footprint { x, y, ..turned };
-                let clear = (0..current.len())
-                    .all(|j| j == k || penetration(&cand, &current[j], gap).is_none())
-                    && (0..goal.len())
-                        .all(|j| done[j] || penetration(&cand, &goal[j], gap).is_none());
-                let d = (x - me.x).hypot(y - me.y);
-                if clear && best.is_none_or(|(b, _)| d < b) {
-                    best = Some((d, cand));
+                let apart = |f: &Footprint| penetration(&cand, f, gap).is_none();
+                let clear = (0..current.len()).all(|j| j == k || apart(&current[j]))
+                    && freed.iter().all(|&j| apart(&goal[j]));
+                if clear {
+                    let on_goals = remaining.iter().filter(|&&j| !apart(&goal[j])).count();
+                    let cost = (on_goals, (x - me.x).hypot(y - me.y));
+                    if best.is_none_or(|(b, _)| cost < b) {
+                        best = Some((cost, cand));
+                    }
                 }
                 x += step;
             }
             y += step;
         }
-        if best.is_some() {
+        if best.is_some_and(|((n, _), _)| n == 0) {
             break;
         }
     }

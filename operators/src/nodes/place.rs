@@ -46,7 +46,9 @@ pub fn footprint(mask: &Mask) -> Footprint {
 /// The indices of the objects that are not supports (stationary objects others may be put
 /// on).
 fn not_supports(d: &Described) -> Vec<usize> {
-    (0..d.objects.len()).filter(|&k| d.objects[k].movable).collect()
+    (0..d.objects.len())
+        .filter(|&k| d.objects[k].movable)
+        .collect()
 }
 
 /// The items of `v` at `keep`.
@@ -197,7 +199,18 @@ impl Operator for PlanNode {
             self.gap,
             bounds,
         )
-        .map_err(failed)?;
+        .map_err(|e| match e {
+            plan::PlanError::NoFreePlace { objects } => {
+                let names: Vec<String> = objects
+                    .iter()
+                    .map(|&k| format!("{} (object {})", d.objects[keep[k]].noun, keep[k]))
+                    .collect();
+                failed(format!(
+                    "the {} stand on each other's goals and the table has no free place to set one aside meanwhile: make room on the table, or plan for another goal",
+                    names.join(" and the ")
+                ))
+            }
+        })?;
         for m in &mut moves {
             m.object = keep[m.object];
         }
