@@ -70,6 +70,14 @@ impl Default for Params {
     }
 }
 
+/// The coarse stage of [`estimate`]: points and iterations per start, and when two of its
+/// outcomes count as the same minimum (radians, pixels).
+const COARSE_POINTS: usize = 64;
+const COARSE_ITERATIONS: usize = 12;
+const SAME_ANGLE: f64 = 0.05;
+const SAME_SHIFT: f64 = 3.0;
+const MAX_REFINED: usize = 4;
+
 fn y_up(points: impl Iterator<Item = (u32, u32)>) -> Vec<[f64; 2]> {
     points
         .map(|(u, v)| [u as f64 + 0.5, -(v as f64 + 0.5)])
@@ -258,9 +266,31 @@ pub fn estimate(
         .map(|k| wrap(ag - ai + k as f64 * PI / 2.0))
         .collect();
     starts.extend((0..p.starts).map(|k| wrap(k as f64 * 2.0 * PI / p.starts as f64 + 0.1)));
-    let mut solutions: Vec<Transform> = Vec::new();
+    // Coarse to fine: every start on a few points, then the distinct outcomes refined on
+    // all of them (most starts fall into the same one or two minima).
+    let coarse_src = thin(src.clone(), COARSE_POINTS);
+    let coarse = Params {
+        iterations: COARSE_ITERATIONS,
+        ..p.clone()
+    };
+    let mut outcomes: Vec<(f64, [f64; 2], f64)> = Vec::new();
     for theta0 in starts {
-        let (theta, t, _) = icp(&src, &tree, &target, theta0, cgi, p);
+        let (theta, t, rms) = icp(&coarse_src, &tree, &target, theta0, cgi, &coarse);
+        let same = |o: &(f64, [f64; 2], f64)| {
+            wrap(o.0 - theta).abs() < SAME_ANGLE
+                && (o.1[0] - t[0]).hypot(o.1[1] - t[1]) < SAME_SHIFT
+        };
+        if !outcomes.iter().any(same) {
+            outcomes.push((theta, t, rms));
+        }
+    }
+    // Only the minima that fit about as well as the best go on (a symmetric shape has two or
+    // four of them; a nearly round one many poor ones).
+    outcomes.sort_by(|a, b| a.2.total_cmp(&b.2));
+    let good = outcomes[0].2 * 1.5 + 0.5;
+    let mut solutions: Vec<Transform> = Vec::new();
+    for &(theta0, t0, _) in outcomes.iter().filter(|o| o.2 <= good).take(MAX_REFINED) {
+        let (theta, t, _) = icp(&src, &tree, &target, theta0, t0, p);
         let cand = Transform {
             goal_x: t[0],
             goal_y: -t[1],
