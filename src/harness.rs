@@ -57,7 +57,7 @@ pub fn fixture(path: &Path, df: &Dataflow) -> Result<Recording, HarnessError> {
                 source: RecordError::Io {
                     path: dir.to_owned(),
                     what: "cannot create the fixture folder",
-                    source,
+                    error: source,
                 },
             })?;
         }
@@ -78,7 +78,7 @@ pub fn fixture(path: &Path, df: &Dataflow) -> Result<Recording, HarnessError> {
             source: RecordError::Io {
                 path: path.to_owned(),
                 what: "cannot move the regenerated fixture in place",
-                source,
+                error: source,
             },
         })?;
     } else if !path.exists() {

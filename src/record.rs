@@ -24,18 +24,20 @@ const FORMAT_VERSION: &str = "1";
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    #[error("{path}: {what}: {source}")]
+    // The cause is in the message, not also a `source()`: printed as a chain it would
+    // appear twice.
+    #[error("{path}: {what}: {error}")]
     Io {
         path: PathBuf,
         what: &'static str,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{path}: not a dallebot recording: {reason}")]
     NotARecording { path: PathBuf, reason: String },
-    #[error("{path}: writing the recording failed: {source}")]
+    #[error("{path}: writing the recording failed: {error}")]
     Mcap {
         path: PathBuf,
-        source: mcap::McapError,
+        error: mcap::McapError,
     },
 }
 
@@ -126,12 +128,19 @@ impl Recorder {
     ) -> Result<Recorder, RecordError> {
         let mcap_err = |source| RecordError::Mcap {
             path: path.to_owned(),
-            source,
+            error: source,
         };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| RecordError::Io {
+                path: dir.to_owned(),
+                what: "cannot create the recording's folder",
+                error: source,
+            })?;
+        }
         let file = File::create(path).map_err(|source| RecordError::Io {
             path: path.to_owned(),
             what: "cannot create the recording",
-            source,
+            error: source,
         })?;
         let mut writer = mcap::WriteOptions::new()
             .profile(PROFILE)
@@ -215,7 +224,7 @@ impl Recorder {
     pub fn finish(self, report: Option<&RunReport>) -> Result<(), RecordError> {
         let mcap_err = |source| RecordError::Mcap {
             path: self.path.clone(),
-            source,
+            error: source,
         };
         let mut s = self.state.lock().expect("recorder lock");
         if let Some(e) = s.error.take() {
@@ -308,7 +317,7 @@ impl Recording {
         let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
             path: path.to_owned(),
             what: "cannot read the recording",
-            source,
+            error: source,
         })?;
         Recording::parse(path, &bytes)
     }

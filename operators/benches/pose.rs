@@ -4,11 +4,12 @@
 //! estimate that ICP starts from (centroid and principal axes of both masks); the ratio
 //! says what the multi-start trimmed ICP and the photometric check cost on top of it.
 
-use criterion::{Criterion, black_box};
+use criterion::Criterion;
 use dallebot_operators::eval::draw_alone;
 use dallebot_operators::pose;
 use dallebot_scene::{Class, Instance, Pose2, Style};
 use rand::SeedableRng;
+use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 fn pair(

@@ -187,15 +187,30 @@ struct Prototypes {
 fn prototypes() -> &'static Prototypes {
     static P: OnceLock<Prototypes> = OnceLock::new();
     P.get_or_init(|| {
-        let mut entries = Vec::new();
-        for (ci, class) in Class::ALL.into_iter().enumerate() {
-            for k in 0..8u64 {
-                for style in [Style::Real, Style::Generated] {
-                    let (img, mask) = prototype(class, style, 1000 + ci as u64 * 16 + k);
-                    entries.push((class, raw_descriptor(&img, &mask)));
-                }
-            }
-        }
+        // One thread per class: drawing them is most of a pipeline's start-up.
+        let entries: Vec<(Class, Vec<f32>)> = std::thread::scope(|s| {
+            let running: Vec<_> = Class::ALL
+                .into_iter()
+                .enumerate()
+                .map(|(ci, class)| {
+                    s.spawn(move || {
+                        let mut of_class = Vec::new();
+                        for k in 0..8u64 {
+                            for style in [Style::Real, Style::Generated] {
+                                let (img, mask) =
+                                    prototype(class, style, 1000 + ci as u64 * 16 + k);
+                                of_class.push((class, raw_descriptor(&img, &mask)));
+                            }
+                        }
+                        of_class
+                    })
+                })
+                .collect();
+            running
+                .into_iter()
+                .flat_map(|h| h.join().expect("drawing a prototype panicked"))
+                .collect()
+        });
         let dims = entries[0].1.len();
         let scale = (0..dims)
             .map(|d| {

@@ -3,7 +3,6 @@
 //! and how well pose estimation recovers known moves. `dallebot eval` prints these figures
 //! and the integration tests hold them to the acceptance thresholds.
 
-use crate::describe::{Classical, Describer};
 use crate::imagine::{Imaginer, Procedural, Request};
 use crate::mask::Mask;
 use crate::pose;
@@ -134,32 +133,6 @@ impl SelectionReport {
     }
 }
 
-/// The objects of a generated candidate: segmented, the kept stationary objects taken apart
-/// from what was placed on them, and described.
-pub fn candidate_objects(image: &RgbImage, initial: &RgbImage, kept: &[&Mask]) -> Vec<Seen> {
-    let p = segment::Params::default();
-    let seg = segment::segment(image, &p);
-    seen(image, &segment::split_kept(&seg, image, initial, kept, &p))
-}
-
-/// Seen objects of an image: descriptions and movability by class.
-pub fn seen(img: &RgbImage, masks: &[Mask]) -> Vec<Seen> {
-    let d = Classical;
-    masks
-        .iter()
-        .map(|m| {
-            let desc = d.describe(img, m);
-            let movable = Class::from_noun(&desc.noun).is_none_or(|c| c.movable());
-            Seen {
-                mask: m.clone(),
-                noun: desc.noun,
-                movable,
-                embedding: desc.embedding,
-            }
-        })
-        .collect()
-}
-
 /// The whole front half of the pipeline on one synthetic scene: segment and describe the
 /// initial image, imagine `count` candidates, and select. Returns the real objects, the
 /// candidates' objects, the candidates and the selection.
@@ -176,7 +149,7 @@ pub fn run_selection(
 ) {
     let seg = segment::segment(&view.rgb, &segment::Params::default());
     let masks: Vec<Mask> = seg.objects.iter().map(|o| o.mask.clone()).collect();
-    let real = seen(&view.rgb, &masks);
+    let real = select::seen_objects(&view.rgb, &masks);
     let (w, h) = view.rgb.dimensions();
     let regions: Vec<Region> = real
         .iter()
@@ -211,10 +184,8 @@ pub fn run_selection(
     };
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
-    let generated: Vec<Vec<Seen>> = candidates
-        .iter()
-        .map(|c| candidate_objects(&c.image, &view.rgb, &kept))
-        .collect();
+    let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
+    let generated = select::candidates_objects(&images, &view.rgb, &kept);
     let selection = select::select(&real, &generated, w, h);
     (real, generated, candidates, selection)
 }
@@ -260,7 +231,24 @@ pub fn evaluate_selection(
             Some(k) => {
                 for (i, m) in selection.verdicts[k].matches.iter().enumerate() {
                     if let Some(j) = m {
-                        let (cu, cv) = generated[k][*j].mask.centroid();
+                        r.matched += 1;
+                        let twin = &generated[k][*j];
+                        if !real[i].movable {
+                            // A stationary object is kept, not drawn: its right match is
+                            // itself, where it stands.
+                            if twin.mask.iou(&real[i].mask) >= 0.5 {
+                                r.correct += 1;
+                            } else {
+                                r.wrong.push((
+                                    seed,
+                                    real_class(&real[i]),
+                                    real[i].noun.clone(),
+                                    None,
+                                ));
+                            }
+                            continue;
+                        }
+                        let (cu, cv) = twin.mask.centroid();
                         let drawn = candidates[k]
                             .drawn
                             .iter()
@@ -270,7 +258,6 @@ pub fn evaluate_selection(
                                     .total_cmp(&(b.1 - cu).hypot(b.2 - cv))
                             })
                             .map(|d| d.0);
-                        r.matched += 1;
                         let class = real_class(&real[i]);
                         if class.is_some() && class == drawn {
                             r.correct += 1;

@@ -3,8 +3,11 @@
 //! by the cosine similarity of their embeddings with the Hungarian algorithm, and keep the
 //! candidate with the best total similarity. Every decision is part of the result.
 
-use crate::describe::cosine;
+use crate::describe::{Classical, Describer, cosine};
 use crate::mask::Mask;
+use crate::segment;
+use dallebot_scene::Class;
+use image::RgbImage;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
 use serde::{Deserialize, Serialize};
 
@@ -161,6 +164,50 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], width: u32, height: u32) 
         })
         .map(|v| v.candidate);
     Selection { verdicts, chosen }
+}
+
+/// Seen objects of an image: descriptions and movability by class.
+pub fn seen_objects(img: &RgbImage, masks: &[Mask]) -> Vec<Seen> {
+    masks
+        .iter()
+        .map(|m| {
+            let desc = Classical.describe(img, m);
+            let movable = Class::from_noun(&desc.noun).is_none_or(|c| c.movable());
+            Seen {
+                mask: m.clone(),
+                noun: desc.noun,
+                movable,
+                embedding: desc.embedding,
+            }
+        })
+        .collect()
+}
+
+/// The objects of a generated candidate: segmented, the kept stationary objects taken apart
+/// from what was placed on them, and described.
+pub fn candidate_objects(image: &RgbImage, initial: &RgbImage, kept: &[&Mask]) -> Vec<Seen> {
+    let p = segment::Params::default();
+    let seg = segment::segment(image, &p);
+    seen_objects(image, &segment::split_kept(&seg, image, initial, kept, &p))
+}
+
+/// [`candidate_objects`] of every candidate, in candidate order, each on a thread of its
+/// own (the results do not depend on it).
+pub fn candidates_objects(
+    images: &[RgbImage],
+    initial: &RgbImage,
+    kept: &[&Mask],
+) -> Vec<Vec<Seen>> {
+    std::thread::scope(|s| {
+        let running: Vec<_> = images
+            .iter()
+            .map(|img| s.spawn(move || candidate_objects(img, initial, kept)))
+            .collect();
+        running
+            .into_iter()
+            .map(|h| h.join().expect("a candidate's analysis panicked"))
+            .collect()
+    })
 }
 
 #[cfg(test)]

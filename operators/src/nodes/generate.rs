@@ -129,10 +129,7 @@ impl Operator for SelectNode {
             .filter(|o| !o.movable)
             .map(|o| &o.mask)
             .collect();
-        let generated: Vec<Vec<Seen>> = images
-            .iter()
-            .map(|img| crate::eval::candidate_objects(img, &initial, &kept))
-            .collect();
+        let generated = select::candidates_objects(&images, &initial, &kept);
         let s = select::select(&d.objects, &generated, d.width, d.height);
         match s.chosen {
             Some(k) => ctx.send(
