@@ -174,6 +174,8 @@ fn plan_on_a_users_own_pair_uses_the_default_camera() {
     let dir = tempfile::tempdir().unwrap();
     let (initial, goal) = user_pair(dir.path());
     let out = dir.path().join("out");
+    // Flat-coloured boxes look most like baskets to the classical describer, and baskets
+    // stay by default: say that nothing stays.
     let o = dallebot(&[
         "plan",
         "--initial",
@@ -182,10 +184,16 @@ fn plan_on_a_users_own_pair_uses_the_default_camera() {
         path_str(&goal),
         "--out",
         path_str(&out),
+        "--set",
+        "describe.stationary=",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let plan = plan_json(&out);
     assert_eq!(plan["assumed_camera"], true, "no intrinsics given: assumed");
+    assert!(
+        objects(&plan).iter().all(|o| o["movable"] == true),
+        "{plan}"
+    );
     let objects = objects(&plan);
     assert_eq!(objects.len(), 3, "{plan}");
     // Each object's goal centroid is where its twin stands in the goal image.

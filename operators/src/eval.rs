@@ -133,6 +133,15 @@ impl SelectionReport {
     }
 }
 
+/// The nouns of the classes the synthesiser draws stationary (the describe node's default).
+pub fn default_stationary() -> Vec<String> {
+    Class::ALL
+        .iter()
+        .filter(|c| !c.movable())
+        .map(|c| c.noun().to_owned())
+        .collect()
+}
+
 /// The whole front half of the pipeline on one synthetic scene: segment and describe the
 /// initial image, imagine `count` candidates, and select. Returns the real objects, the
 /// candidates' objects, the candidates and the selection.
@@ -149,7 +158,8 @@ pub fn run_selection(
 ) {
     let seg = segment::segment(&view.rgb, &segment::Params::default());
     let masks: Vec<Mask> = seg.objects.iter().map(|o| o.mask.clone()).collect();
-    let real = select::seen_objects(&view.rgb, &masks);
+    let nouns = default_stationary();
+    let real = select::seen_objects(&view.rgb, &masks, &nouns);
     let (w, h) = view.rgb.dimensions();
     let regions: Vec<Region> = real
         .iter()
@@ -185,7 +195,7 @@ pub fn run_selection(
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
-    let generated = select::candidates_objects(&images, &view.rgb, &kept);
+    let generated = select::candidates_objects(&images, &view.rgb, &kept, &nouns);
     let selection = select::select(&real, &generated, w, h);
     (real, generated, candidates, selection)
 }

@@ -45,6 +45,8 @@ pub struct Described {
     pub table: Mask,
     pub objects: Vec<Seen>,
     pub captions: Vec<String>,
+    /// The nouns taken for stationary objects (the same rule applies to generated ones).
+    pub stationary: Vec<String>,
 }
 
 /// The request to the generator [III-C].

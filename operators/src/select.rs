@@ -6,7 +6,6 @@
 use crate::describe::{Classical, Describer, cosine};
 use crate::mask::Mask;
 use crate::segment;
-use dallebot_scene::Class;
 use image::RgbImage;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
 use serde::{Deserialize, Serialize};
@@ -166,13 +165,14 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], width: u32, height: u32) 
     Selection { verdicts, chosen }
 }
 
-/// Seen objects of an image: descriptions and movability by class.
-pub fn seen_objects(img: &RgbImage, masks: &[Mask]) -> Vec<Seen> {
+/// Seen objects of an image: descriptions, and movable unless their noun is one of
+/// `stationary`.
+pub fn seen_objects(img: &RgbImage, masks: &[Mask], stationary: &[String]) -> Vec<Seen> {
     masks
         .iter()
         .map(|m| {
             let desc = Classical.describe(img, m);
-            let movable = Class::from_noun(&desc.noun).is_none_or(|c| c.movable());
+            let movable = !stationary.contains(&desc.noun);
             Seen {
                 mask: m.clone(),
                 noun: desc.noun,
@@ -185,10 +185,16 @@ pub fn seen_objects(img: &RgbImage, masks: &[Mask]) -> Vec<Seen> {
 
 /// The objects of a generated candidate: segmented, the kept stationary objects taken apart
 /// from what was placed on them, and described.
-pub fn candidate_objects(image: &RgbImage, initial: &RgbImage, kept: &[&Mask]) -> Vec<Seen> {
+pub fn candidate_objects(
+    image: &RgbImage,
+    initial: &RgbImage,
+    kept: &[&Mask],
+    stationary: &[String],
+) -> Vec<Seen> {
     let p = segment::Params::default();
     let seg = segment::segment(image, &p);
-    seen_objects(image, &segment::split_kept(&seg, image, initial, kept, &p))
+    let masks = segment::split_kept(&seg, image, initial, kept, &p);
+    seen_objects(image, &masks, stationary)
 }
 
 /// [`candidate_objects`] of every candidate, in candidate order, each on a thread of its
@@ -197,11 +203,12 @@ pub fn candidates_objects(
     images: &[RgbImage],
     initial: &RgbImage,
     kept: &[&Mask],
+    stationary: &[String],
 ) -> Vec<Vec<Seen>> {
     std::thread::scope(|s| {
         let running: Vec<_> = images
             .iter()
-            .map(|img| s.spawn(move || candidate_objects(img, initial, kept)))
+            .map(|img| s.spawn(move || candidate_objects(img, initial, kept, stationary)))
             .collect();
         running
             .into_iter()

@@ -12,6 +12,18 @@ fn segmentation_finds_the_objects_of_a_hundred_unseen_scenes() {
 }
 
 #[test]
+fn selection_matches_real_to_generated_objects_and_rejects_every_broken_candidate() {
+    let r = eval::evaluate_selection(1000..1100, &mut |_| {});
+    assert_eq!(r.scenes, 100);
+    assert!(r.accuracy() >= 0.99, "{r:?}");
+    assert!(
+        r.broken > 0,
+        "the generator made no broken candidates: {r:?}"
+    );
+    assert_eq!(r.broken_rejected, r.broken, "{r:?}");
+}
+
+#[test]
 fn pose_recovers_known_moves() {
     let r = eval::evaluate_pose(2024, 60);
     assert!(r.median_position_px <= 2.0, "{r:?}");

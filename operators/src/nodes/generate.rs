@@ -129,7 +129,7 @@ impl Operator for SelectNode {
             .filter(|o| !o.movable)
             .map(|o| &o.mask)
             .collect();
-        let generated = select::candidates_objects(&images, &initial, &kept);
+        let generated = select::candidates_objects(&images, &initial, &kept, &d.stationary);
         let s = select::select(&d.objects, &generated, d.width, d.height);
         match s.chosen {
             Some(k) => ctx.send(

@@ -55,6 +55,7 @@ impl Operator for DescribeNode {
                 table: objects.table,
                 objects: seen,
                 captions,
+                stationary: self.stationary.clone(),
             },
         )
     }
