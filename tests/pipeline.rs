@@ -274,3 +274,27 @@ fn plan_says_what_is_wrong_with_bad_input() {
     );
     assert!(!out.join("plan.json").exists(), "no plan from a failed run");
 }
+
+#[test]
+fn the_pipeline_has_one_digest_in_process_and_as_processes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut digests = Vec::new();
+    for executor in ["in-process", "processes"] {
+        let rec = dir.path().join(format!("{executor}.mcap"));
+        let o = dallebot(&[
+            "run",
+            "dataflow.yaml",
+            "--executor",
+            executor,
+            "--record",
+            path_str(&rec),
+            "--set",
+            &format!("report.out={}", path_str(&dir.path().join("out"))),
+        ]);
+        assert!(o.status.success(), "{executor}: {}", stderr(&o));
+        let o = dallebot(&["inspect", path_str(&rec), "--json"]);
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        digests.push(j["digest"].as_str().unwrap().to_owned());
+    }
+    assert_eq!(digests[0], digests[1]);
+}
