@@ -51,6 +51,13 @@ fn not_supports(d: &Described) -> Vec<usize> {
         .collect()
 }
 
+/// Where objects may go: the table's box, a margin in from its edges (pixels).
+fn table_bounds(d: &Described) -> layout::Bounds {
+    let (x0, y0, x1, y1) = d.table.bbox();
+    let m = 8.0;
+    (x0 as f64 + m, y0 as f64 + m, x1 as f64 - m, y1 as f64 - m)
+}
+
 /// The items of `v` at `keep`.
 fn pick<T: Copy>(v: &[T], keep: &[usize]) -> Vec<T> {
     keep.iter().map(|&k| v[k]).collect()
@@ -72,13 +79,7 @@ impl Operator for LayoutNode {
             .zip(&t.transforms)
             .map(|(o, t)| !o.movable || t.is_none())
             .collect();
-        let (x0, y0, x1, y1) = d.table.bbox();
-        let bounds = (
-            x0 as f64 + 8.0,
-            y0 as f64 + 8.0,
-            x1 as f64 - 8.0,
-            y1 as f64 - 8.0,
-        );
+        let bounds = table_bounds(&d);
         let goals: Vec<Footprint> = initial
             .iter()
             .zip(&t.transforms)
@@ -183,13 +184,7 @@ impl Operator for PlanNode {
         let s: Selected = ctx.require("selected")?;
         let l: Layout = ctx.require("layout")?;
         let p: Projected = ctx.require("projected")?;
-        let (x0, y0, x1, y1) = d.table.bbox();
-        let bounds = (
-            x0 as f64 + 8.0,
-            y0 as f64 + 8.0,
-            x1 as f64 - 8.0,
-            y1 as f64 - 8.0,
-        );
+        let bounds = table_bounds(&d);
         // Supports neither move nor block (see layout).
         let keep = not_supports(&d);
         let mut moves = plan::order(
