@@ -158,8 +158,8 @@ pub fn run_selection(
 ) {
     let seg = segment::segment(&view.rgb, &segment::Params::default());
     let masks: Vec<Mask> = seg.objects.iter().map(|o| o.mask.clone()).collect();
-    let nouns = default_stationary();
-    let real = select::seen_objects(&view.rgb, &masks, &nouns);
+    let stays = default_stationary();
+    let real = select::seen_objects(&view.rgb, &masks, &stays);
     let (w, h) = view.rgb.dimensions();
     let regions: Vec<Region> = real
         .iter()
@@ -195,7 +195,7 @@ pub fn run_selection(
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
-    let generated = select::candidates_objects(&images, &view.rgb, &kept, &nouns);
+    let generated = select::candidates_objects(&images, &view.rgb, &kept, &stays);
     let selection = select::select(&real, &generated, w, h);
     (real, generated, candidates, selection)
 }
