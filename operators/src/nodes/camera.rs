@@ -44,14 +44,20 @@ pub fn default_camera(w: u32, h: u32) -> Camera {
 }
 
 /// A depth image of the bare table plane as the default camera would see it.
-pub fn flat_depth(cam: &Camera) -> project::Depth {
+pub fn flat_depth(cam: &Camera) -> Result<project::Depth, String> {
     let k = cam.intrinsics;
-    project::Depth::from_fn(k.width, k.height, |u, v| {
-        let p = cam
-            .on_plane(u as f64 + 0.5, v as f64 + 0.5, 0.0)
-            .expect("a top-down camera sees the table");
-        image::Luma([(cam.depth_of(p) * 1000.0).round() as u16])
-    })
+    let mut d = project::Depth::new(k.width, k.height);
+    for (u, v, px) in d.enumerate_pixels_mut() {
+        // A camera file may put the camera anywhere: a pixel whose ray misses the table
+        // cannot be given a depth from the table alone.
+        let p = cam.on_plane(u as f64 + 0.5, v as f64 + 0.5, 0.0).ok_or_else(|| {
+            format!(
+                "pixel ({u}, {v}) does not see the table plane from the given camera pose; give a depth image with --depth"
+            )
+        })?;
+        *px = image::Luma([(cam.depth_of(p) * 1000.0).round() as u16]);
+    }
+    Ok(d)
 }
 
 impl Operator for CameraNode {
@@ -95,7 +101,7 @@ impl Operator for CameraNode {
                     )));
                 }
                 let d = if depth.is_empty() {
-                    flat_depth(&cam)
+                    flat_depth(&cam).map_err(failed)?
                 } else {
                     read_depth(depth).map_err(failed)?
                 };
@@ -192,4 +198,20 @@ pub(super) fn register(r: &mut Registry) {
         ],
         build: build_camera,
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_flat_table_needs_a_camera_that_sees_it() {
+        let mut cam = default_camera(64, 48);
+        let d = flat_depth(&cam).unwrap();
+        assert_eq!(d.get_pixel(32, 24).0[0], 750);
+        // Looking up, away from the table: an error that says what to give, not a panic.
+        cam.camera_to_table.rotation = nalgebra::UnitQuaternion::identity();
+        let e = flat_depth(&cam).unwrap_err();
+        assert!(e.contains("--depth"), "{e}");
+    }
 }
