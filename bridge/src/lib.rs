@@ -1,0 +1,6 @@
+//! The realtime arm bridge: turns a pick-and-place plan into Cartesian motion of a Franka
+//! Emika Panda with a suction gripper. It owns plan validation, waypoint expansion, the 1 kHz
+//! motion generator (Ruckig through a fixed-size binding), suction I/O, the watchdog, and the
+//! simulated Panda every test runs on.
+
+pub mod otg;
