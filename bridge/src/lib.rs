@@ -4,3 +4,7 @@
 //! simulated Panda every test runs on.
 
 pub mod otg;
+pub mod config;
+pub mod limits;
+pub mod plan;
+pub mod waypoints;

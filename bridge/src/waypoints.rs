@@ -1,0 +1,132 @@
+//! Expansion of a validated plan into Cartesian waypoints of the suction tip: for each step
+//! approach, descend, suction on (and wait for vacuum), lift, transfer with yaw, descend,
+//! suction off, retreat; then home. The tip turns by half the object's rotation either side
+//! of the neutral yaw, so no step needs more than half a turn of the wrist from it.
+
+use crate::config::Config;
+use crate::plan::ValidPlan;
+use serde::{Deserialize, Serialize};
+
+/// What a waypoint is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Phase {
+    Approach,
+    Pick,
+    Lift,
+    Transfer,
+    Place,
+    Retreat,
+    Home,
+}
+
+/// What happens once the tip is at rest on a waypoint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Action {
+    None,
+    /// Suction on, then wait for vacuum.
+    SuctionOn,
+    /// Suction off, then wait for the release.
+    SuctionOff,
+}
+
+/// One target of the motion generator (plain data: it crosses the wait-free queue).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Waypoint {
+    /// Tip pose: x, y, z (m), yaw (rad).
+    pub target: [f64; 4],
+    /// Velocity at the waypoint: zero where the arm stops, vertical where it passes.
+    pub velocity: [f64; 4],
+    pub action: Action,
+    pub step: u32,
+    pub phase: Phase,
+    /// The plan's last waypoint: hold it until settled, then the motion is finished.
+    pub last: bool,
+}
+
+/// The waypoints of a whole plan, ending at home.
+pub fn expand(plan: &ValidPlan, config: &Config) -> Vec<Waypoint> {
+    let mut out = Vec::with_capacity(plan.plan.steps.len() * 6 + 1);
+    for (i, (step, rotation)) in plan.plan.steps.iter().zip(&plan.rotations).enumerate() {
+        out.extend(step_waypoints(i as u32, step, *rotation, config));
+    }
+    out.push(home(config, plan.plan.steps.len() as u32));
+    out
+}
+
+/// The waypoints of one step.
+pub fn step_waypoints(
+    index: u32,
+    step: &crate::plan::Step,
+    rotation: f64,
+    config: &Config,
+) -> [Waypoint; 6] {
+    let neutral = config.home[3];
+    let (p, q) = (&step.pick, &step.place);
+    let pick_yaw = neutral - 0.5 * rotation;
+    let place_yaw = neutral + 0.5 * rotation;
+    let up = config.approach_height;
+    let down = [0.0, 0.0, -config.pass_speed, 0.0];
+    let rise = [0.0, 0.0, config.pass_speed, 0.0];
+    let at = |target, velocity, action, phase| Waypoint {
+        target,
+        velocity,
+        action,
+        step: index,
+        phase,
+        last: false,
+    };
+    [
+        at([p.x, p.y, p.z + up, pick_yaw], down, Action::None, Phase::Approach),
+        at([p.x, p.y, p.z, pick_yaw], [0.0; 4], Action::SuctionOn, Phase::Pick),
+        at([p.x, p.y, p.z + up, pick_yaw], rise, Action::None, Phase::Lift),
+        at([q.x, q.y, q.z + up, place_yaw], down, Action::None, Phase::Transfer),
+        at([q.x, q.y, q.z, place_yaw], [0.0; 4], Action::SuctionOff, Phase::Place),
+        at([q.x, q.y, q.z + up, place_yaw], rise, Action::None, Phase::Retreat),
+    ]
+}
+
+/// The final waypoint: home, at rest.
+pub fn home(config: &Config, step: u32) -> Waypoint {
+    Waypoint {
+        target: config.home,
+        velocity: [0.0; 4],
+        action: Action::None,
+        step,
+        phase: Phase::Home,
+        last: true,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::{validate, Plan, Pose, Step};
+
+    #[test]
+    fn a_step_descends_grips_lifts_turns_and_releases() {
+        let config = Config { approach_height: 0.08, ..Config::default() };
+        let step = Step {
+            object: 3,
+            pick: Pose { x: 0.4, y: 0.1, z: 0.02, yaw: 0.2 },
+            place: Pose { x: 0.5, y: -0.1, z: 0.03, yaw: 1.2 },
+            intermediate: false,
+        };
+        let plan = validate(Plan { objects: vec![], steps: vec![step] }, &config).unwrap();
+        let w = expand(&plan, &config);
+        assert_eq!(w.len(), 7);
+        let phases: Vec<Phase> = w.iter().map(|w| w.phase).collect();
+        use Phase::*;
+        assert_eq!(phases, [Approach, Pick, Lift, Transfer, Place, Retreat, Home]);
+        assert_eq!(w[1].target, [0.4, 0.1, 0.02, -0.5]);
+        assert_eq!(w[1].action, Action::SuctionOn);
+        assert!((w[0].target[2] - 0.10).abs() < 1e-12);
+        // The tip turns by the object's rotation between grip and release.
+        assert!((w[4].target[3] - w[1].target[3] - 1.0).abs() < 1e-12);
+        assert_eq!(w[4].action, Action::SuctionOff);
+        // The arm is at rest wherever suction switches, and passes the others vertically.
+        assert_eq!(w[1].velocity, [0.0; 4]);
+        assert_eq!(w[4].velocity, [0.0; 4]);
+        assert!(w[0].velocity[2] < 0.0 && w[2].velocity[2] > 0.0);
+        assert!(w[6].last && w[..6].iter().all(|w| !w.last));
+    }
+}
