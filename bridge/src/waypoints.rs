@@ -41,6 +41,8 @@ pub struct Waypoint {
     pub phase: Phase,
     /// The plan's last waypoint: hold it until settled, then the motion is finished.
     pub last: bool,
+    /// Move toward it at the retry fraction of the limits (a step retried after an error).
+    pub slow: bool,
 }
 
 /// The waypoints of a whole plan, ending at home.
@@ -74,6 +76,7 @@ pub fn step_waypoints(
         step: index,
         phase,
         last: false,
+        slow: false,
     };
     [
         at([p.x, p.y, p.z + up, pick_yaw], down, Action::None, Phase::Approach),
@@ -85,6 +88,46 @@ pub fn step_waypoints(
     ]
 }
 
+/// Where a plan resumes after a robot error stopped it during step `from`: straight up from
+/// `current` to a safe height, then the rest of that step, slowly, then the remaining steps.
+/// `held` says a part is on the cup; `released` that this step's part is already placed.
+pub fn resume(
+    plan: &ValidPlan,
+    config: &Config,
+    from: usize,
+    current: [f64; 4],
+    held: bool,
+    released: bool,
+) -> Vec<Waypoint> {
+    let steps = &plan.plan.steps;
+    let mut out = Vec::with_capacity((steps.len() - from.min(steps.len())) * 6 + 2);
+    let mut lift = current;
+    if let Some(step) = steps.get(from) {
+        lift[2] = lift[2].max(step.pick.z.max(step.place.z) + config.approach_height);
+        out.push(Waypoint {
+            target: lift,
+            velocity: [0.0; 4],
+            action: Action::None,
+            step: from as u32,
+            phase: Phase::Lift,
+            last: false,
+            slow: true,
+        });
+        let rest = step_waypoints(from as u32, step, plan.rotations[from], config);
+        let skip = match (held, released) {
+            (_, true) => rest.len(),
+            (true, false) => 3,
+            (false, false) => 0,
+        };
+        out.extend(rest[skip..].iter().map(|w| Waypoint { slow: true, ..*w }));
+    }
+    for (i, (step, rotation)) in steps.iter().zip(&plan.rotations).enumerate().skip(from + 1) {
+        out.extend(step_waypoints(i as u32, step, *rotation, config));
+    }
+    out.push(home(config, steps.len() as u32));
+    out
+}
+
 /// The final waypoint: home, at rest.
 pub fn home(config: &Config, step: u32) -> Waypoint {
     Waypoint {
@@ -94,6 +137,7 @@ pub fn home(config: &Config, step: u32) -> Waypoint {
         step,
         phase: Phase::Home,
         last: true,
+        slow: false,
     }
 }
 

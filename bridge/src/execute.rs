@@ -1,0 +1,155 @@
+//! The non-realtime side of a motion: validates the plan, expands it, hands the waypoints to
+//! the realtime generator, runs the arm, reads the events, and applies the recovery policy
+//! (after a robot error: recover, retry the interrupted step slowly once; a second error
+//! aborts with the reason).
+
+use crate::config::Config;
+use crate::motion::{Event, EventKind, MotionGenerator, StopReason, CYCLE};
+use crate::plan::{self, Plan, Rejection};
+use crate::robot::Arm;
+use crate::stats::LoopSummary;
+use crate::waypoints::{self, Waypoint};
+use serde::{Deserialize, Serialize};
+
+/// Why a plan did not run to its end.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Abort {
+    /// The plan was refused: nothing moved.
+    Rejected(Rejection),
+    /// The motion stopped (braked to rest) during a step.
+    Stopped { step: usize, reason: StopReason },
+    /// The robot reported an error again after a recovery, or recovery failed.
+    Robot { step: usize, error: String },
+}
+
+impl std::fmt::Display for Abort {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Abort::Rejected(r) => write!(f, "{r}"),
+            Abort::Stopped { step, reason } => write!(f, "stopped during step {step}: {reason}"),
+            Abort::Robot { step, error } => {
+                write!(f, "aborted during step {step} after a recovery: {error}")
+            }
+        }
+    }
+}
+
+/// What executing a plan did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Outcome {
+    pub steps: usize,
+    /// Steps whose part was placed.
+    pub steps_done: usize,
+    pub abort: Option<Abort>,
+    /// Robot errors recovered from, with the step each interrupted.
+    pub recovered: Vec<(usize, String)>,
+    pub events: Vec<Event>,
+    /// Motion time, seconds (control cycles).
+    pub duration: f64,
+    pub stats: LoopSummary,
+}
+
+impl Outcome {
+    pub fn ok(&self) -> bool {
+        self.abort.is_none()
+    }
+}
+
+/// Validates and executes a plan on an arm.
+pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
+    let steps = plan.steps.len();
+    let mut outcome = Outcome {
+        steps,
+        steps_done: 0,
+        abort: None,
+        recovered: Vec::new(),
+        events: Vec::new(),
+        duration: 0.0,
+        stats: LoopSummary::default(),
+    };
+    let valid = match plan::validate(plan, config) {
+        Ok(v) => v,
+        Err(rejection) => {
+            outcome.abort = Some(Abort::Rejected(rejection));
+            return outcome;
+        }
+    };
+    let all = waypoints::expand(&valid, config);
+    let (mut generator, mut handles) = MotionGenerator::new(config, all.len() + 8, 4 * all.len() + 64);
+    push_all(&mut handles.waypoints, &all);
+    let mut progress = Progress::default();
+    let mut stats = crate::stats::LoopStats::default();
+    loop {
+        let result = arm.control(&mut generator);
+        while let Ok(event) = handles.events.pop() {
+            progress.apply(&event);
+            outcome.events.push(event);
+        }
+        merge(&mut stats, &arm.take_stats());
+        match result {
+            Ok(()) => {
+                if let Some(reason) = progress.stopped {
+                    outcome.abort = Some(Abort::Stopped { step: progress.step, reason });
+                }
+                break;
+            }
+            Err(error) => {
+                let step = progress.step;
+                if !outcome.recovered.is_empty() {
+                    outcome.abort = Some(Abort::Robot { step, error: error.to_string() });
+                    break;
+                }
+                if let Err(e) = arm.recover() {
+                    outcome.abort = Some(Abort::Robot { step, error: e.to_string() });
+                    break;
+                }
+                outcome.recovered.push((step, error.to_string()));
+                generator.restart();
+                let held = generator.holding();
+                let released = progress.released_step == Some(step);
+                let rest = waypoints::resume(&valid, config, step, arm.pose(), held, released);
+                push_all(&mut handles.waypoints, &rest);
+            }
+        }
+    }
+    outcome.steps_done = progress.done;
+    outcome.duration = generator.cycles() as f64 * CYCLE;
+    outcome.stats = stats.summary();
+    outcome
+}
+
+fn push_all(queue: &mut rtrb::Producer<Waypoint>, all: &[Waypoint]) {
+    for w in all {
+        // The ring is sized to the plan, and a restart empties it first.
+        queue.push(*w).expect("the waypoint ring holds the whole plan");
+    }
+}
+
+fn merge(into: &mut crate::stats::LoopStats, from: &crate::stats::LoopStats) {
+    into.compute.merge(&from.compute);
+    into.jitter.merge(&from.jitter);
+    into.extrapolated += from.extrapolated;
+}
+
+/// The executor's view of where the motion is.
+#[derive(Default)]
+struct Progress {
+    step: usize,
+    done: usize,
+    released_step: Option<usize>,
+    stopped: Option<StopReason>,
+}
+
+impl Progress {
+    fn apply(&mut self, event: &Event) {
+        self.step = event.step as usize;
+        match event.kind {
+            EventKind::Released => {
+                self.done += 1;
+                self.released_step = Some(self.step);
+            }
+            EventKind::Stopped { reason } => self.stopped = Some(reason),
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,376 @@
+//! The realtime side: the motion generator the 1 kHz callback calls once per period. Each
+//! call does a Ruckig update toward the current waypoint, the watchdog and vacuum checks and
+//! the continuity guard, and returns the command: no allocation, lock, syscall or log. The
+//! non-realtime side hands waypoints over through a wait-free SPSC ring (rtrb) and reads the
+//! events from another.
+
+use crate::config::Config;
+use crate::limits::{self, CartesianLimits, Differentiator, Violation, PANDA};
+use crate::otg::{Kinematic, Otg, Progress};
+use crate::waypoints::{Action, Phase, Waypoint};
+use serde::{Deserialize, Serialize};
+
+/// The control period, seconds.
+pub const CYCLE: f64 = 0.001;
+/// A period longer than this many cycles is treated as this many (the robot faults long
+/// before; this bounds the work one call can do).
+const MAX_CATCH_UP: u32 = 20;
+
+/// What the robot (or simulator) tells the callback each period.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CycleInput {
+    /// The measured tip pose (x, y, z, yaw).
+    pub measured: [f64; 4],
+    /// Control periods since the previous call: 0 on the first call of a motion, 1
+    /// normally, more after lost packets.
+    pub periods: u32,
+    /// Whether the suction cup holds vacuum.
+    pub vacuum: bool,
+    /// The latest heartbeat count from the dataflow; motion stops when it stops changing.
+    pub heartbeat: u64,
+    /// An operator asked to stop (Ctrl-C).
+    pub stop: bool,
+}
+
+/// What the callback commands.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CycleOutput {
+    /// The commanded tip pose (x, y, z, yaw).
+    pub command: [f64; 4],
+    pub suction: bool,
+    /// The motion is over (finished, or stopped: the events say which).
+    pub finished: bool,
+}
+
+/// Why a motion stopped before its end.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StopReason {
+    HeartbeatLost,
+    /// Waypoints stopped arriving while the arm was moving through one.
+    PlanStalled,
+    /// Vacuum dropped while a part was held.
+    PartLost,
+    /// No vacuum at a pick within the timeout.
+    NoVacuum,
+    /// An operator stop (Ctrl-C).
+    Requested,
+    /// The generator refused a target (Ruckig's result code).
+    Generator(i32),
+    /// A command the robot would refuse was about to go out.
+    Guard,
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::HeartbeatLost => write!(f, "the dataflow's heartbeat stopped"),
+            StopReason::PlanStalled => write!(f, "the plan stream stopped while the arm was moving"),
+            StopReason::PartLost => write!(f, "vacuum was lost while carrying the part"),
+            StopReason::NoVacuum => write!(f, "no vacuum at the pick within the timeout"),
+            StopReason::Requested => write!(f, "stop requested by the operator"),
+            StopReason::Generator(code) => write!(f, "the trajectory generator failed (Ruckig {code})"),
+            StopReason::Guard => write!(f, "the continuity guard caught a command beyond the limits"),
+        }
+    }
+}
+
+/// What happened, for the non-realtime side.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum EventKind {
+    Reached { phase: Phase },
+    Gripped,
+    Released,
+    /// Braking began.
+    Braking { reason: StopReason },
+    /// The arm is at rest after a stop.
+    Stopped { reason: StopReason },
+    /// The guard refused a command.
+    Guard { violation: Violation },
+    /// The final target is reached and the arm settled on it.
+    Settled,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// Control cycles since the generator started.
+    pub cycle: u64,
+    pub step: u32,
+    pub kind: EventKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Mode {
+    /// Not yet started: the first call takes the measured pose as the current state.
+    Start,
+    Moving(Waypoint),
+    /// At a pick with suction on, until vacuum or the deadline (cycle).
+    Gripping { deadline: u64 },
+    /// At a place with suction off, until the cycle.
+    Releasing { until: u64 },
+    /// At rest, waiting for waypoints.
+    Idle,
+    Braking(StopReason),
+    Settling(Waypoint),
+    Done,
+}
+
+/// Timeouts of the generator, in cycles.
+#[derive(Clone, Copy, Debug)]
+struct Timing {
+    vacuum_timeout: u64,
+    vacuum_debounce: u64,
+    release: u64,
+    heartbeat_timeout: u64,
+    settle_tolerance: f64,
+}
+
+/// The motion generator. Built (and allocated) before the loop; `cycle` allocates nothing.
+pub struct MotionGenerator {
+    otg: Otg,
+    normal: CartesianLimits,
+    slow: CartesianLimits,
+    slow_now: bool,
+    timing: Timing,
+    waypoints: rtrb::Consumer<Waypoint>,
+    events: rtrb::Producer<Event>,
+    /// Events that did not fit in the ring (never expected: it is sized to the plan).
+    pub events_dropped: u64,
+    mode: Mode,
+    state: Kinematic,
+    guard: Differentiator,
+    cycle: u64,
+    step: u32,
+    suction: bool,
+    holding: bool,
+    vacuum_missing_since: Option<u64>,
+    heartbeat: (u64, u64),
+}
+
+/// The non-realtime ends of the generator's two rings.
+pub struct Handles {
+    pub waypoints: rtrb::Producer<Waypoint>,
+    pub events: rtrb::Consumer<Event>,
+}
+
+impl MotionGenerator {
+    /// A generator whose rings hold `waypoints` waypoints and `events` events.
+    pub fn new(config: &Config, waypoints: usize, events: usize) -> (MotionGenerator, Handles) {
+        let (wp_tx, wp_rx) = rtrb::RingBuffer::new(waypoints.max(1));
+        let (ev_tx, ev_rx) = rtrb::RingBuffer::new(events.max(1));
+        let normal = config.limits();
+        let cycles = |s: f64| (s / CYCLE).round() as u64;
+        let generator = MotionGenerator {
+            otg: Otg::new(CYCLE, &normal.per_axis()),
+            normal,
+            slow: PANDA.scaled(config.retry_fraction),
+            slow_now: false,
+            timing: Timing {
+                vacuum_timeout: cycles(config.vacuum_timeout),
+                vacuum_debounce: cycles(config.vacuum_debounce),
+                release: cycles(config.release_time),
+                heartbeat_timeout: cycles(config.heartbeat_timeout),
+                settle_tolerance: config.settle_tolerance,
+            },
+            waypoints: wp_rx,
+            events: ev_tx,
+            events_dropped: 0,
+            mode: Mode::Start,
+            state: Kinematic::default(),
+            guard: Differentiator::default(),
+            cycle: 0,
+            step: 0,
+            suction: false,
+            holding: false,
+            vacuum_missing_since: None,
+            heartbeat: (0, 0),
+        };
+        (generator, Handles { waypoints: wp_tx, events: ev_rx })
+    }
+
+    /// Makes the generator start a new motion from the measured pose at the next call, and
+    /// drops the waypoints still queued (after a robot error, before a retry). Suction and
+    /// whether a part is held carry over. Not for the realtime loop.
+    pub fn restart(&mut self) {
+        while self.waypoints.pop().is_ok() {}
+        self.mode = Mode::Start;
+    }
+
+    /// Control periods since the generator was built.
+    pub fn cycles(&self) -> u64 {
+        self.cycle
+    }
+
+    /// Whether the motion is over.
+    pub fn finished(&self) -> bool {
+        self.mode == Mode::Done
+    }
+
+    /// Whether the generator holds a part (vacuum confirmed at a pick, not yet released).
+    pub fn holding(&self) -> bool {
+        self.holding
+    }
+
+    /// One control period: the realtime callback's whole work.
+    pub fn cycle(&mut self, input: &CycleInput) -> CycleOutput {
+        if self.mode == Mode::Start {
+            // The first call of a motion (duration 0 in libfranka) must command exactly the
+            // pose the robot is at.
+            self.state = Kinematic { position: input.measured, ..Kinematic::default() };
+            self.guard.reset(input.measured);
+            self.heartbeat = (input.heartbeat, self.cycle);
+            self.next_waypoint();
+            return CycleOutput { command: input.measured, suction: self.suction, finished: false };
+        }
+        let periods = input.periods.clamp(1, MAX_CATCH_UP);
+        for _ in 0..periods {
+            self.cycle += 1;
+            self.advance(input);
+        }
+        self.watch(input);
+        let derivatives = self.guard.push(self.state.position, periods as f64 * CYCLE);
+        if let Err(violation) = limits::check(&derivatives, &PANDA) {
+            self.emit(EventKind::Guard { violation });
+            self.brake(StopReason::Guard);
+        }
+        CycleOutput {
+            command: self.state.position,
+            suction: self.suction,
+            finished: self.mode == Mode::Done,
+        }
+    }
+
+    fn advance(&mut self, input: &CycleInput) {
+        match self.mode {
+            Mode::Idle => self.next_waypoint(),
+            Mode::Moving(waypoint) => match self.update() {
+                Ok(Progress::Working) => {}
+                Ok(Progress::Finished) => self.arrive(waypoint),
+                Err(code) => self.brake(StopReason::Generator(code)),
+            },
+            Mode::Gripping { deadline } => {
+                if input.vacuum {
+                    self.holding = true;
+                    self.emit(EventKind::Gripped);
+                    self.next_waypoint();
+                } else if self.cycle >= deadline {
+                    // At rest already: the stop is immediate.
+                    self.emit(EventKind::Stopped { reason: StopReason::NoVacuum });
+                    self.mode = Mode::Done;
+                }
+            }
+            Mode::Releasing { until } => {
+                if self.cycle >= until {
+                    self.emit(EventKind::Released);
+                    self.next_waypoint();
+                }
+            }
+            Mode::Braking(reason) => match self.update() {
+                Ok(Progress::Working) => {}
+                Ok(Progress::Finished) | Err(_) => {
+                    self.state.velocity = [0.0; 4];
+                    self.state.acceleration = [0.0; 4];
+                    self.emit(EventKind::Stopped { reason });
+                    self.mode = Mode::Done;
+                }
+            },
+            Mode::Settling(waypoint) => {
+                let error = (0..4)
+                    .map(|i| (input.measured[i] - waypoint.target[i]).abs())
+                    .fold(0.0, f64::max);
+                if error <= self.timing.settle_tolerance {
+                    self.emit(EventKind::Settled);
+                    self.mode = Mode::Done;
+                }
+            }
+            Mode::Start | Mode::Done => {}
+        }
+    }
+
+    /// The watchdog, the operator stop and the vacuum check, once per call.
+    fn watch(&mut self, input: &CycleInput) {
+        if matches!(self.mode, Mode::Done | Mode::Braking(_)) {
+            return;
+        }
+        if input.stop {
+            return self.brake(StopReason::Requested);
+        }
+        if input.heartbeat != self.heartbeat.0 {
+            self.heartbeat = (input.heartbeat, self.cycle);
+        } else if self.timing.heartbeat_timeout > 0
+            && self.cycle - self.heartbeat.1 > self.timing.heartbeat_timeout
+        {
+            return self.brake(StopReason::HeartbeatLost);
+        }
+        if self.holding && !input.vacuum {
+            let since = *self.vacuum_missing_since.get_or_insert(self.cycle);
+            if self.cycle - since >= self.timing.vacuum_debounce {
+                // The part is gone: nothing to hold any more.
+                self.holding = false;
+                self.suction = false;
+                return self.brake(StopReason::PartLost);
+            }
+        } else {
+            self.vacuum_missing_since = None;
+        }
+    }
+
+    fn update(&mut self) -> Result<Progress, i32> {
+        let mut next = Kinematic::default();
+        let progress = self.otg.update(&mut next).map_err(|e| e.0)?;
+        self.state = next;
+        Ok(progress)
+    }
+
+    fn arrive(&mut self, waypoint: Waypoint) {
+        self.emit(EventKind::Reached { phase: waypoint.phase });
+        match waypoint.action {
+            Action::SuctionOn => {
+                self.suction = true;
+                self.mode = Mode::Gripping { deadline: self.cycle + self.timing.vacuum_timeout };
+            }
+            Action::SuctionOff => {
+                self.suction = false;
+                self.holding = false;
+                self.mode = Mode::Releasing { until: self.cycle + self.timing.release };
+            }
+            Action::None if waypoint.last => self.mode = Mode::Settling(waypoint),
+            Action::None => self.next_waypoint(),
+        }
+    }
+
+    fn next_waypoint(&mut self) {
+        match self.waypoints.pop() {
+            Ok(waypoint) => {
+                self.step = waypoint.step;
+                let slow = waypoint.slow;
+                if slow != self.slow_now {
+                    let limits = if slow { self.slow } else { self.normal };
+                    self.otg.set_limits(&limits.per_axis());
+                    self.slow_now = slow;
+                }
+                let target = Kinematic {
+                    position: waypoint.target,
+                    velocity: waypoint.velocity,
+                    ..Kinematic::default()
+                };
+                self.otg.retarget(&self.state, &target);
+                self.mode = Mode::Moving(waypoint);
+            }
+            Err(_) if self.state.velocity.iter().all(|v| v.abs() < 1e-12) => self.mode = Mode::Idle,
+            Err(_) => self.brake(StopReason::PlanStalled),
+        }
+    }
+
+    fn brake(&mut self, reason: StopReason) {
+        self.emit(EventKind::Braking { reason });
+        self.otg.brake(&self.state);
+        self.mode = Mode::Braking(reason);
+    }
+
+    fn emit(&mut self, kind: EventKind) {
+        let event = Event { cycle: self.cycle, step: self.step, kind };
+        if self.events.push(event).is_err() {
+            self.events_dropped += 1;
+        }
+    }
+}

@@ -1,0 +1,34 @@
+//! Realtime set-up of the thread that runs the control loop: memory locked (no page faults
+//! in the loop), SCHED_FIFO, optional CPU affinity. Where the system does not permit one,
+//! the loop still runs and the returned warnings say what to change.
+
+/// What could not be set up, one sentence each, with the fix.
+pub fn prepare(priority: i32, cpu: Option<usize>) -> Vec<String> {
+    let mut warnings = Vec::new();
+    // SAFETY: plain libc calls on the calling thread/process with valid arguments.
+    unsafe {
+        if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) != 0 {
+            warnings.push(format!(
+                "memory not locked ({}): page faults may stall the 1 kHz loop; raise the memlock limit (`ulimit -l unlimited`, or `memlock` in /etc/security/limits.conf)",
+                std::io::Error::last_os_error()
+            ));
+        }
+        let param = libc::sched_param { sched_priority: priority };
+        if libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) != 0 {
+            warnings.push(format!(
+                "no realtime priority (SCHED_FIFO {priority} not permitted): the loop may miss periods; allow it with `rtprio 99` for your group in /etc/security/limits.conf"
+            ));
+        }
+        if let Some(cpu) = cpu {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                warnings.push(format!(
+                    "could not pin the loop to CPU {cpu}: {}",
+                    std::io::Error::last_os_error()
+                ));
+            }
+        }
+    }
+    warnings
+}

@@ -1,0 +1,43 @@
+//! Plans on the simulated Panda: motion within the limits, objects where the plan puts them.
+
+use dallebot_bridge::config::Config;
+use dallebot_bridge::execute::execute;
+use dallebot_bridge::plan::{wrap, Plan};
+use dallebot_bridge::sample::random_plan;
+use dallebot_bridge::sim::SimPanda;
+
+/// Where each object of a plan must end: the place of its last step.
+fn expected(plan: &Plan) -> Vec<(usize, [f64; 4])> {
+    let mut ends: Vec<(usize, [f64; 4])> = Vec::new();
+    for s in &plan.steps {
+        let p = [s.place.x, s.place.y, s.place.z, s.place.yaw];
+        match ends.iter_mut().find(|(o, _)| *o == s.object) {
+            Some(e) => e.1 = p,
+            None => ends.push((s.object, p)),
+        }
+    }
+    ends
+}
+
+fn run(seed: u64, config: &Config) {
+    let plan = random_plan(seed, 5, config);
+    let mut arm = SimPanda::new(config.home, SimPanda::objects_of(&plan));
+    let outcome = execute(plan.clone(), config, &mut arm);
+    assert!(outcome.ok(), "seed {seed}: {:?}", outcome.abort);
+    assert!(arm.violations.is_empty(), "seed {seed}: {:?}", arm.violations);
+    assert_eq!(outcome.steps_done, plan.steps.len(), "seed {seed}");
+    for (id, goal) in expected(&plan) {
+        let o = arm.objects.iter().find(|o| o.id == id).unwrap();
+        let d = (o.pose[0] - goal[0]).hypot(o.pose[1] - goal[1]).hypot(o.pose[2] - goal[2]);
+        let turn = wrap(o.pose[3] - goal[3]).abs();
+        assert!(d <= 1e-3 && turn <= 0.5f64.to_radians(), "seed {seed}: object {id} off by {d} m, {turn} rad");
+    }
+}
+
+#[test]
+fn thousand_random_plans_end_where_planned_without_violations() {
+    let config = Config::default();
+    for seed in 0..1000 {
+        run(seed, &config);
+    }
+}
