@@ -248,6 +248,7 @@ impl MotionGenerator {
                 Err(code) => self.brake(StopReason::Generator(code)),
             },
             Mode::Gripping { deadline } => {
+                self.suction = true;
                 if input.vacuum {
                     self.holding = true;
                     self.emit(EventKind::Gripped);
@@ -259,6 +260,8 @@ impl MotionGenerator {
                 }
             }
             Mode::Releasing { until } => {
+                self.suction = false;
+                self.holding = false;
                 if self.cycle >= until {
                     self.emit(EventKind::Released);
                     self.next_waypoint();
@@ -324,13 +327,11 @@ impl MotionGenerator {
     fn arrive(&mut self, waypoint: Waypoint) {
         self.emit(EventKind::Reached { phase: waypoint.phase });
         match waypoint.action {
+            // Suction switches from the next cycle on, when the arm is at rest on the point.
             Action::SuctionOn => {
-                self.suction = true;
                 self.mode = Mode::Gripping { deadline: self.cycle + self.timing.vacuum_timeout };
             }
             Action::SuctionOff => {
-                self.suction = false;
-                self.holding = false;
                 self.mode = Mode::Releasing { until: self.cycle + self.timing.release };
             }
             Action::None if waypoint.last => self.mode = Mode::Settling(waypoint),
