@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 pub enum Abort {
     /// The plan was refused: nothing moved.
     Rejected(Rejection),
-    /// The motion stopped (braked to rest) during a step.
-    Stopped { step: usize, reason: StopReason },
+    /// The motion stopped (braked to rest) during a step, which moves `object`.
+    Stopped { step: usize, object: usize, label: String, reason: StopReason },
     /// The robot reported an error again after a recovery, or recovery failed.
     Robot { step: usize, error: String },
 }
@@ -26,7 +26,13 @@ impl std::fmt::Display for Abort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Abort::Rejected(r) => write!(f, "{r}"),
-            Abort::Stopped { step, reason } => write!(f, "stopped during step {step}: {reason}"),
+            Abort::Stopped { step, object, label, reason } => {
+                write!(f, "stopped during step {step} (object {object}")?;
+                if !label.is_empty() {
+                    write!(f, ", {label}")?;
+                }
+                write!(f, "): {reason}")
+            }
             Abort::Robot { step, error } => {
                 write!(f, "aborted during step {step} after a recovery: {error}")
             }
@@ -89,7 +95,10 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
         match result {
             Ok(()) => {
                 if let Some(reason) = progress.stopped {
-                    outcome.abort = Some(Abort::Stopped { step: progress.step, reason });
+                    let step = progress.step;
+                    let object = valid.plan.steps.get(step).map_or(usize::MAX, |s| s.object);
+                    let label = valid.plan.label(object).to_string();
+                    outcome.abort = Some(Abort::Stopped { step, object, label, reason });
                 }
                 break;
             }

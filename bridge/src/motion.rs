@@ -110,7 +110,9 @@ enum Mode {
     /// At rest, waiting for waypoints.
     Idle,
     Braking(StopReason),
-    Settling(Waypoint),
+    /// Holding `target` until the measured pose is on it; then the motion ends, stopped
+    /// for the reason (or finished, for none).
+    Settling { target: [f64; 4], stopped: Option<StopReason> },
     Done,
 }
 
@@ -272,16 +274,20 @@ impl MotionGenerator {
                 Ok(Progress::Finished) | Err(_) => {
                     self.state.velocity = [0.0; 4];
                     self.state.acceleration = [0.0; 4];
-                    self.emit(EventKind::Stopped { reason });
-                    self.mode = Mode::Done;
+                    let target = self.state.position;
+                    self.mode = Mode::Settling { target, stopped: Some(reason) };
                 }
             },
-            Mode::Settling(waypoint) => {
-                let error = (0..4)
-                    .map(|i| (input.measured[i] - waypoint.target[i]).abs())
-                    .fold(0.0, f64::max);
+            Mode::Settling { target, stopped } => {
+                let error =
+                    (0..4).map(|i| (input.measured[i] - target[i]).abs()).fold(0.0, f64::max);
+                // The measured pose is the previous command: the arm has been on the target
+                // for a cycle, so the motion ends at rest.
                 if error <= self.timing.settle_tolerance {
-                    self.emit(EventKind::Settled);
+                    self.emit(match stopped {
+                        Some(reason) => EventKind::Stopped { reason },
+                        None => EventKind::Settled,
+                    });
                     self.mode = Mode::Done;
                 }
             }
@@ -291,7 +297,8 @@ impl MotionGenerator {
 
     /// The watchdog, the operator stop and the vacuum check, once per call.
     fn watch(&mut self, input: &CycleInput) {
-        if matches!(self.mode, Mode::Done | Mode::Braking(_)) {
+        if matches!(self.mode, Mode::Done | Mode::Braking(_) | Mode::Settling { stopped: Some(_), .. })
+        {
             return;
         }
         if input.stop {
@@ -334,7 +341,11 @@ impl MotionGenerator {
             Action::SuctionOff => {
                 self.mode = Mode::Releasing { until: self.cycle + self.timing.release };
             }
-            Action::None if waypoint.last => self.mode = Mode::Settling(waypoint),
+            Action::None if waypoint.last => {
+                // Ruckig ends on the target up to rounding; hold exactly it.
+                self.state.position = waypoint.target;
+                self.mode = Mode::Settling { target: waypoint.target, stopped: None }
+            }
             Action::None => self.next_waypoint(),
         }
     }
