@@ -1,9 +1,10 @@
 # yaml-language-server: $schema=dataflow.schema.json
 #
 # DALL-E-Bot's pipeline on the embedded default: a synthetic scene as the camera, classical
-# perception, the procedural offline generator, and the plan and report written to `out/`.
+# perception, the procedural offline generator, the plan executed on the simulated Panda, and
+# the plan and report written to `out/`.
 #
-#   camera ─► segment ─► describe ─► prompt ─► imagine ─► select ─► pose ─► layout ─► project ─► plan ─► report
+#   camera ─► segment ─► describe ─► prompt ─► imagine ─► select ─► pose ─► layout ─► project ─► plan ─► arm ─► report
 #                                                 ▲          │
 #                                                 └─resample─┘ (feedback: another batch)
 name: dallebot
@@ -77,10 +78,17 @@ nodes:
       described: { from: describe/described, trigger: latched }
       selected: { from: select/selected, trigger: latched }
 
+  - id: arm
+    operator: bridge
+    inputs:
+      plan: { from: plan/plan }
+
   - id: report
     operator: report
     inputs:
-      plan: { from: plan/plan }
+      executed: { from: arm/executed }
+      plan: { from: plan/plan, trigger: latched }
+      projected: { from: project/projected, trigger: latched }
       rgb: { from: camera/rgb, trigger: latched }
       info: { from: camera/info, trigger: latched }
       described: { from: describe/described, trigger: latched }

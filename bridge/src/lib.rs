@@ -16,3 +16,4 @@ pub mod execute;
 pub mod sample;
 pub mod trace;
 pub mod rt;
+pub mod plots;

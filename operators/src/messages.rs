@@ -161,6 +161,20 @@ pub struct Plan {
     pub assumed_camera: bool,
 }
 
+/// What the arm did with the plan: the bridge's outcome, the commanded motion reduced for
+/// plots, and where the objects ended (simulated arm). Loop timing is not in it: it differs
+/// from run to run, and messages must replay bit for bit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Executed {
+    /// `sim` for the simulated Panda.
+    pub backend: String,
+    pub outcome: dallebot_bridge::execute::Outcome,
+    pub series: dallebot_bridge::plots::Series,
+    /// The objects' suction points at the end (x, y, z, yaw in the base frame).
+    pub objects: Vec<dallebot_bridge::sim::SimObject>,
+    pub limit_fraction: f64,
+}
+
 dallebot_shm::bincode_payload!(
     CameraInfo => "dallebot/camera-info";
     Objects => "dallebot/objects";
@@ -173,6 +187,7 @@ dallebot_shm::bincode_payload!(
     Layout => "dallebot/layout";
     Projected => "dallebot/projected";
     Plan => "dallebot/plan";
+    Executed => "dallebot/executed";
 );
 
 /// An RGB image as a frame.

@@ -21,6 +21,8 @@ pub struct Parts {
     pub transforms: Transforms,
     pub layout: Layout,
     pub plan: Plan,
+    pub projected: Projected,
+    pub executed: Executed,
 }
 
 fn data_url(png: &[u8]) -> String {
@@ -108,6 +110,94 @@ pub fn render_arrangement(initial: &RgbImage, d: &Described, l: &Layout) -> RgbI
         }
     }
     out
+}
+
+/// The arrangement the arm left: each moved object's goal footprint displaced by how far
+/// its suction point ended from the planned place (base frame to pixels through the local
+/// Jacobian of the projection) and turned by the yaw error.
+pub fn executed_layout(p: &Parts) -> Layout {
+    let mut layout = p.layout.clone();
+    for object in &p.executed.objects {
+        let Some(planned) = p.plan.steps.iter().rev().find(|s| s.object == object.id) else {
+            continue;
+        };
+        let Some(goal) = layout.goal.get_mut(object.id) else { continue };
+        let (u, v) = (goal.x, goal.y);
+        let (Ok(o), Ok(du), Ok(dv)) = (
+            p.projected.projector.to_base(u, v),
+            p.projected.projector.to_base(u + 1.0, v),
+            p.projected.projector.to_base(u, v + 1.0),
+        ) else {
+            continue;
+        };
+        // World displacement per pixel along u and v; solve for the pixel displacement.
+        let (a, b, c, d) = (du.x - o.x, dv.x - o.x, du.y - o.y, dv.y - o.y);
+        let det = a * d - b * c;
+        if det.abs() < 1e-15 {
+            continue;
+        }
+        let (ex, ey) = (object.pose[0] - planned.place.x, object.pose[1] - planned.place.y);
+        goal.x += (d * ex - b * ey) / det;
+        goal.y += (-c * ex + a * ey) / det;
+        goal.angle += object.pose[3] - planned.place.yaw;
+    }
+    layout
+}
+
+/// The execution section: outcome, trajectory plots against the limits, the arrangement
+/// the arm left beside the planned one.
+fn execution_html(p: &Parts, planned: &RgbImage) -> String {
+    let e = &p.executed;
+    let o = &e.outcome;
+    let (w, h) = p.initial.dimensions();
+    let mut s = format!(
+        "<h2>Execution on the arm ({})</h2><p>{} of {} steps in {:.2} s of motion; ",
+        escape(&e.backend),
+        o.steps_done,
+        o.steps,
+        o.duration
+    );
+    match &o.abort {
+        None => s.push_str("<span class=\"pass\">completed</span>"),
+        Some(a) => {
+            let _ = write!(s, "<span class=\"fail\">{}</span>", escape(&a.to_string()));
+        }
+    }
+    for (step, error) in &o.recovered {
+        let _ = write!(s, "; recovered once in step {step} from: {}", escape(error));
+    }
+    s.push_str("</p>");
+    s.push_str(&dallebot_bridge::plots::svg(&e.series, e.limit_fraction));
+    let arranged = render_arrangement(&p.initial, &p.described, &executed_layout(p));
+    s.push_str("<div>");
+    s.push_str(&figure(&png(planned), w, h, &[], "planned arrangement"));
+    s.push_str(&figure(
+        &png(&arranged),
+        w,
+        h,
+        &[],
+        "the arrangement the arm left: the real objects at the simulated objects' final poses",
+    ));
+    s.push_str("</div><table><tr><th>object</th><th>planned x, y m</th><th>ended x, y m</th><th>off mm</th><th>off deg</th></tr>");
+    for object in &e.objects {
+        if let Some(step) = p.plan.steps.iter().rev().find(|s| s.object == object.id) {
+            let q = step.place;
+            let off = (object.pose[0] - q.x).hypot(object.pose[1] - q.y) * 1e3;
+            let turn = dallebot_bridge::plan::wrap(object.pose[3] - q.yaw).to_degrees();
+            let _ = write!(
+                s,
+                "<tr><td>{} {}</td><td>{:.3}, {:.3}</td><td>{:.3}, {:.3}</td><td>{off:.2}</td><td>{turn:.2}</td></tr>",
+                object.id,
+                escape(&p.described.objects.get(object.id).map_or("", |o| o.noun.as_str())),
+                q.x,
+                q.y,
+                object.pose[0],
+                object.pose[1]
+            );
+        }
+    }
+    s.push_str("</table>");
+    s
 }
 
 /// The report's HTML.
@@ -277,7 +367,9 @@ pub fn html(p: &Parts) -> String {
             st.intermediate
         );
     }
-    s.push_str("</table></body></html>\n");
+    s.push_str("</table>");
+    s.push_str(&execution_html(p, &arranged));
+    s.push_str("</body></html>\n");
     s
 }
 
@@ -321,6 +413,19 @@ pub fn summary(p: &Parts) -> String {
             "; world poses from the assumed default camera"
         } else {
             ""
+        }
+    );
+    let o = &p.executed.outcome;
+    let _ = writeln!(
+        s,
+        "arm ({}): {}/{} steps done in {:.1} s of motion{}",
+        p.executed.backend,
+        o.steps_done,
+        o.steps,
+        o.duration,
+        match &o.abort {
+            None => String::new(),
+            Some(a) => format!("; {a}"),
         }
     );
     s

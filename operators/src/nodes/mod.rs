@@ -1,12 +1,14 @@
 //! The pipeline's dataflow nodes: thin glue that decodes inputs, calls the algorithm of its
 //! module and sends the result. Every node is registered by name for dataflow.yaml.
 
+mod arm;
 mod camera;
 mod generate;
 mod perceive;
 mod place;
 mod report;
 
+pub use arm::bridge_plan;
 pub use camera::{default_camera, read_rgb};
 
 use crate::describe::{Classical, Describer};
@@ -69,5 +71,6 @@ pub fn register(r: &mut Registry) {
     perceive::register(r);
     generate::register(r);
     place::register(r);
+    arm::register(r);
     report::register(r);
 }

@@ -19,6 +19,8 @@ impl Operator for ReportNode {
             transforms: ctx.require("transforms")?,
             layout: ctx.require("layout")?,
             plan: ctx.require("plan")?,
+            projected: ctx.require("projected")?,
+            executed: ctx.require("executed")?,
         };
         crate::report::write(Path::new(&self.out), &parts).map_err(failed)?;
         ctx.send("written", &self.out.clone())
@@ -40,6 +42,8 @@ pub(super) fn register(r: &mut Registry) {
             PortSpec::of::<Selected>("selected"),
             PortSpec::of::<Transforms>("transforms"),
             PortSpec::of::<Layout>("layout"),
+            PortSpec::of::<Projected>("projected"),
+            PortSpec::of::<Executed>("executed"),
         ],
         outputs: vec![PortSpec::of::<String>("written")],
         params: vec![param(
