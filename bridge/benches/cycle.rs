@@ -25,7 +25,7 @@ fn ours(config: &Config, plan: &[Waypoint], budget: u64, mut each: impl FnMut(Du
         for w in plan {
             handles.waypoints.push(*w).unwrap();
         }
-        let mut input = CycleInput { measured: config.home, ..CycleInput::default() };
+        let mut input = CycleInput { measured: config.home, commanded: config.home, ..CycleInput::default() };
         let mut calls = 0u64;
         while timed < budget {
             let t0 = Instant::now();
@@ -33,7 +33,7 @@ fn ours(config: &Config, plan: &[Waypoint], budget: u64, mut each: impl FnMut(Du
             each(t0.elapsed());
             timed += 1;
             calls += 1;
-            input = CycleInput { measured: out.command, periods: 1, vacuum: out.suction, heartbeat: calls / 10, stop: false };
+            input = CycleInput { measured: out.command, commanded: out.command, periods: 1, vacuum: out.suction, heartbeat: calls / 10, stop: false };
             while handles.events.pop().is_ok() {}
             if out.finished {
                 break;

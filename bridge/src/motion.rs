@@ -21,6 +21,8 @@ const MAX_CATCH_UP: u32 = 20;
 pub struct CycleInput {
     /// The measured tip pose (x, y, z, yaw).
     pub measured: [f64; 4],
+    /// The last commanded tip pose as the robot knows it: a motion starts from it.
+    pub commanded: [f64; 4],
     /// Control periods since the previous call: 0 on the first call of a motion, 1
     /// normally, more after lost packets.
     pub periods: u32,
@@ -217,11 +219,11 @@ impl MotionGenerator {
         if self.mode == Mode::Start {
             // The first call of a motion (duration 0 in libfranka) must command exactly the
             // pose the robot is at.
-            self.state = Kinematic { position: input.measured, ..Kinematic::default() };
-            self.guard.reset(input.measured);
+            self.state = Kinematic { position: input.commanded, ..Kinematic::default() };
+            self.guard.reset(input.commanded);
             self.heartbeat = (input.heartbeat, self.cycle);
             self.next_waypoint();
-            return CycleOutput { command: input.measured, suction: self.suction, finished: false };
+            return CycleOutput { command: input.commanded, suction: self.suction, finished: false };
         }
         let periods = input.periods.clamp(1, MAX_CATCH_UP);
         for _ in 0..periods {

@@ -92,6 +92,8 @@ pub struct SimPanda {
     held: Option<Held>,
     lost: bool,
     pub stats: LoopStats,
+    robot_check: Differentiator,
+    first: bool,
     /// Every accepted command, when recording (`record_trace`).
     pub trace: Option<Vec<TraceSample>>,
 }
@@ -123,6 +125,8 @@ impl SimPanda {
             held: None,
             lost: false,
             stats: LoopStats::default(),
+            robot_check: Differentiator::default(),
+            first: false,
             trace: None,
         }
     }
@@ -144,6 +148,72 @@ impl SimPanda {
         self.trace = Some(Vec::new());
     }
 
+    /// Starts a motion (Robot::control): refused while the robot is in an error state; the
+    /// next command must be the current pose.
+    pub fn begin(&mut self) -> Result<(), RobotError> {
+        if let Some(e) = &self.error {
+            return Err(e.clone());
+        }
+        self.robot_check.reset(self.pose);
+        self.first = true;
+        Ok(())
+    }
+
+    /// Control periods until the next command: 0 for a motion's first, 2 where a packet is
+    /// lost (`faults.lose_every`), else 1.
+    pub fn next_periods(&self) -> u32 {
+        if self.first {
+            0
+        } else if self.faults.lose_every > 0
+            && (self.time + 1).is_multiple_of(self.faults.lose_every as u64)
+        {
+            2
+        } else {
+            1
+        }
+    }
+
+    /// One command, `periods` after the previous: the robot's checks (the first command of
+    /// a motion must be the current pose; no command may exceed the Cartesian limits, by
+    /// finite differences), then the arm, the cup and the objects move. An error leaves the
+    /// robot in an error state until `recover`.
+    pub fn accept(&mut self, command: [f64; 4], suction: bool, periods: u32) -> Result<(), RobotError> {
+        self.time += periods as u64;
+        if self.first {
+            if command != self.pose {
+                return Err(self.fault(RobotError::StartPoseDiscontinuity));
+            }
+            self.first = false;
+        } else {
+            let derivatives = self.robot_check.push(command, periods as f64 * CYCLE);
+            if let Err(violation) = limits::check(&derivatives, &PANDA) {
+                self.violations.push((self.time, violation));
+                return Err(self.fault(RobotError::Reflex(violation.to_string())));
+            }
+        }
+        self.pose = command;
+        self.update_suction(suction);
+        if let Some(trace) = &mut self.trace {
+            trace.push(TraceSample { t: self.time as f64 * CYCLE, pose: self.pose, suction: self.suction });
+        }
+        if let Some(k) = self.faults.robot_errors.iter().position(|&c| c <= self.time) {
+            self.faults.robot_errors.remove(k);
+            let error = RobotError::Reflex("cartesian_reflex: external force (injected)".into());
+            return Err(self.fault(error));
+        }
+        Ok(())
+    }
+
+    fn fault(&mut self, error: RobotError) -> RobotError {
+        self.error = Some(error.clone());
+        error
+    }
+
+    /// Whether the cup holds vacuum on a part.
+    pub fn vacuum(&self) -> bool {
+        self.held.is_some() && !self.lost
+    }
+
     fn heartbeat_now(&self) -> u64 {
         match &self.heartbeat {
             Heartbeat::Simulated { stops_at } => {
@@ -152,10 +222,6 @@ impl SimPanda {
             }
             Heartbeat::Shared(counter) => counter.load(Ordering::Acquire),
         }
-    }
-
-    fn vacuum(&self) -> bool {
-        self.held.is_some() && !self.lost
     }
 
     /// The cup and the objects after a command.
@@ -223,28 +289,15 @@ impl Arm for SimPanda {
     }
 
     fn control(&mut self, generator: &mut MotionGenerator) -> Result<(), RobotError> {
-        if let Some(e) = &self.error {
-            return Err(e.clone());
-        }
-        let mut robot_check = Differentiator::default();
-        robot_check.reset(self.pose);
-        let mut first = true;
+        self.begin()?;
         let start = Instant::now();
         let mut deadline = start;
         let mut last_wall = start;
         loop {
-            let periods = if first {
-                0
-            } else if self.faults.lose_every > 0
-                && (self.time + 1).is_multiple_of(self.faults.lose_every as u64)
-            {
-                2
-            } else {
-                1
-            };
-            self.time += periods as u64;
+            let periods = self.next_periods();
             let input = CycleInput {
                 measured: self.pose,
+                commanded: self.pose,
                 periods,
                 vacuum: self.vacuum(),
                 heartbeat: self.heartbeat_now(),
@@ -262,35 +315,7 @@ impl Arm for SimPanda {
                 self.stats.jitter.record((period - 1_000_000 * periods as i64).unsigned_abs());
                 last_wall = now;
             }
-            // The robot's checks: the first command must be the current pose, and no command
-            // may exceed the Cartesian limits (finite differences of the commands).
-            if first {
-                if output.command != self.pose {
-                    let error = RobotError::StartPoseDiscontinuity;
-                    self.error = Some(error.clone());
-                    return Err(error);
-                }
-                first = false;
-            } else {
-                let derivatives = robot_check.push(output.command, periods as f64 * CYCLE);
-                if let Err(violation) = limits::check(&derivatives, &PANDA) {
-                    self.violations.push((self.time, violation));
-                    let error = RobotError::Reflex(violation.to_string());
-                    self.error = Some(error.clone());
-                    return Err(error);
-                }
-            }
-            self.pose = output.command;
-            self.update_suction(output.suction);
-            if let Some(trace) = &mut self.trace {
-                trace.push(TraceSample { t: self.time as f64 * CYCLE, pose: self.pose, suction: self.suction });
-            }
-            if let Some(k) = self.faults.robot_errors.iter().position(|&c| c <= self.time) {
-                self.faults.robot_errors.remove(k);
-                let error = RobotError::Reflex("cartesian_reflex: external force (injected)".into());
-                self.error = Some(error.clone());
-                return Err(error);
-            }
+            self.accept(output.command, output.suction, periods)?;
             if output.finished {
                 return Ok(());
             }

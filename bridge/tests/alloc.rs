@@ -56,7 +56,7 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
     for w in &waypoints {
         handles.waypoints.push(*w).unwrap();
     }
-    let mut input = CycleInput { measured: config.home, ..CycleInput::default() };
+    let mut input = CycleInput { measured: config.home, commanded: config.home, ..CycleInput::default() };
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     let mut calls = 0u64;
     loop {
@@ -65,6 +65,7 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         WATCHING.with(|w| w.set(false));
         calls += 1;
         input.measured = out.command;
+        input.commanded = out.command;
         input.vacuum = out.suction;
         // Every 997th period is lost: the generator extrapolates over two.
         input.periods = if calls % 997 == 0 { 2 } else { 1 };
