@@ -17,3 +17,5 @@ pub mod sample;
 pub mod trace;
 pub mod rt;
 pub mod plots;
+pub mod suction;
+pub mod franka;
