@@ -28,7 +28,13 @@ fn ruckig_include() -> PathBuf {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let manifest = std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR");
     let out = Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--offline", "--manifest-path"])
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--offline",
+            "--manifest-path",
+        ])
         .arg(PathBuf::from(&manifest).join("Cargo.toml"))
         .output()
         .expect("running `cargo metadata` to find the ruckig headers");
@@ -45,7 +51,10 @@ fn ruckig_include() -> PathBuf {
         .find(|p| p["name"] == "ruckig")
         .and_then(|p| p["manifest_path"].as_str())
         .expect("the ruckig package in cargo metadata; set RUCKIG_INCLUDE_DIR");
-    let dir = PathBuf::from(manifest_path).parent().expect("a package folder").join("include");
+    let dir = PathBuf::from(manifest_path)
+        .parent()
+        .expect("a package folder")
+        .join("include");
     println!("cargo:rerun-if-changed={}", dir.display());
     dir
 }

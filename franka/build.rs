@@ -59,7 +59,11 @@ fn main() {
     }
     bindings
         .generate()
-        .unwrap_or_else(|e| fail(&format!("bindgen: {e} (is libclang installed? Debian: libclang-dev)")))
+        .unwrap_or_else(|e| {
+            fail(&format!(
+                "bindgen: {e} (is libclang installed? Debian: libclang-dev)"
+            ))
+        })
         .write_to_file(out.join("bindings.rs"))
         .expect("writing the bindings");
 }
@@ -71,7 +75,10 @@ fn fail(message: &str) -> ! {
 fn find_libfranka() -> PathBuf {
     let candidates: Vec<PathBuf> = match std::env::var_os("LIBFRANKA_DIR") {
         Some(dir) => vec![PathBuf::from(dir)],
-        None => ["/usr/local", "/opt/libfranka", "/usr"].iter().map(PathBuf::from).collect(),
+        None => ["/usr/local", "/opt/libfranka", "/usr"]
+            .iter()
+            .map(PathBuf::from)
+            .collect(),
     };
     candidates
         .into_iter()
@@ -83,9 +90,18 @@ fn find_libfranka() -> PathBuf {
 
 /// Reads PACKAGE_VERSION from the CMake version file libfranka installs.
 fn check_version(prefix: &Path) {
-    let files = ["lib/cmake/Franka/FrankaConfigVersion.cmake", "share/Franka/cmake/FrankaConfigVersion.cmake"];
-    let Some(text) = files.iter().find_map(|f| std::fs::read_to_string(prefix.join(f)).ok()) else {
-        println!("cargo:warning=libfranka at {} has no FrankaConfigVersion.cmake; cannot check that it is 0.9.x", prefix.display());
+    let files = [
+        "lib/cmake/Franka/FrankaConfigVersion.cmake",
+        "share/Franka/cmake/FrankaConfigVersion.cmake",
+    ];
+    let Some(text) = files
+        .iter()
+        .find_map(|f| std::fs::read_to_string(prefix.join(f)).ok())
+    else {
+        println!(
+            "cargo:warning=libfranka at {} has no FrankaConfigVersion.cmake; cannot check that it is 0.9.x",
+            prefix.display()
+        );
         return;
     };
     let version = text

@@ -46,7 +46,7 @@ fn unknown_operator_lists_the_known_ones() {
             "bad.yaml:6:15",
             "node `sq`, field `operator`: unknown operator `sqare`",
             "did you mean `square`?",
-            "known operators: camera, constant, converged, counter, describe",
+            "known operators: bridge, camera, constant, converged, counter, describe",
         ],
     );
 }

@@ -75,12 +75,25 @@ fn the_pipeline_runs_is_recorded_and_replays_bit_for_bit() {
         "Prompt and inpainting mask",
         "Candidates",
         "Chosen goal",
+        "Execution on the arm",
+        "the arrangement the arm left",
     ] {
         assert!(html.contains(part), "report lacks {part}");
     }
+    // The trajectory plots: position, then velocity, acceleration and jerk against the limits.
+    assert!(html.contains("<svg") && html.contains("jerk / Panda limit"));
     assert!(!html.contains("src=\"http"), "the report is self-contained");
+    // The plan ran to its end on the simulated arm.
+    let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    let done = format!("arm (sim): {n}/{n} steps done", n = steps.len());
+    assert!(summary.contains(&done), "{summary}");
 
     let o = dallebot(&["replay", path_str(&rec), "--check"]);
+    assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
+    assert!(stdout(&o).contains("check passed"), "{}", stdout(&o));
+    // The arm's outputs are recorded like a source's: replaced by its recording, the rest
+    // of the graph replays the same.
+    let o = dallebot(&["replay", path_str(&rec), "--check", "--replace", "arm"]);
     assert_eq!(o.status.code(), Some(0), "{}{}", stdout(&o), stderr(&o));
     assert!(stdout(&o).contains("check passed"), "{}", stdout(&o));
 }

@@ -12,7 +12,10 @@ use dallebot_bridge::waypoints::{Waypoint, expand};
 use std::time::{Duration, Instant};
 
 fn waypoints(config: &Config) -> Vec<Waypoint> {
-    let plan = (0..).map(|s| random_plan(s, 6, config)).find(|p| p.steps.len() >= 5).unwrap();
+    let plan = (0..)
+        .map(|s| random_plan(s, 6, config))
+        .find(|p| p.steps.len() >= 5)
+        .unwrap();
     expand(&validate(plan, config).unwrap(), config)
 }
 
@@ -25,7 +28,11 @@ fn ours(config: &Config, plan: &[Waypoint], budget: u64, mut each: impl FnMut(Du
         for w in plan {
             handles.waypoints.push(*w).unwrap();
         }
-        let mut input = CycleInput { measured: config.home, commanded: config.home, ..CycleInput::default() };
+        let mut input = CycleInput {
+            measured: config.home,
+            commanded: config.home,
+            ..CycleInput::default()
+        };
         let mut calls = 0u64;
         while timed < budget {
             let t0 = Instant::now();
@@ -33,7 +40,14 @@ fn ours(config: &Config, plan: &[Waypoint], budget: u64, mut each: impl FnMut(Du
             each(t0.elapsed());
             timed += 1;
             calls += 1;
-            input = CycleInput { measured: out.command, commanded: out.command, periods: 1, vacuum: out.suction, heartbeat: calls / 10, stop: false };
+            input = CycleInput {
+                measured: out.command,
+                commanded: out.command,
+                periods: 1,
+                vacuum: out.suction,
+                heartbeat: calls / 10,
+                stop: false,
+            };
             while handles.events.pop().is_ok() {}
             if out.finished {
                 break;
@@ -77,7 +91,10 @@ fn baseline(config: &Config, plan: &[Waypoint], budget: u64, mut each: impl FnMu
 fn cycle(c: &mut Criterion) {
     // Releases take one cycle, and the ideal arm has vacuum at once, so that nearly every
     // cycle of both loops is a cycle of motion.
-    let config = Config { release_time: 0.001, ..Config::default() };
+    let config = Config {
+        release_time: 0.001,
+        ..Config::default()
+    };
     let plan = waypoints(&config);
 
     // Single cycles over whole plans: the figure the 1 ms budget is about.

@@ -53,7 +53,10 @@ impl Default for Config {
         Config {
             limit_fraction: 0.5,
             retry_fraction: 0.25,
-            workspace: Workspace { min: [0.15, -0.55, 0.0], max: [0.85, 0.55, 0.6] },
+            workspace: Workspace {
+                min: [0.15, -0.55, 0.0],
+                max: [0.85, 0.55, 0.6],
+            },
             table_z: 0.0,
             reach: 0.855,
             reach_margin: 0.05,
@@ -89,14 +92,26 @@ impl Config {
     /// Checks that the settings make sense together.
     pub fn check(&self) -> Result<(), ConfigError> {
         let err = |field, value: f64, expected| {
-            Err(ConfigError { field, value: value.to_string(), expected })
+            Err(ConfigError {
+                field,
+                value: value.to_string(),
+                expected,
+            })
         };
         let fraction = |v: f64| v.is_finite() && v > 0.0 && v <= 1.0;
         if !fraction(self.limit_fraction) {
-            return err("limit_fraction", self.limit_fraction, "a fraction in (0, 1]");
+            return err(
+                "limit_fraction",
+                self.limit_fraction,
+                "a fraction in (0, 1]",
+            );
         }
         if !fraction(self.retry_fraction) {
-            return err("retry_fraction", self.retry_fraction, "a fraction in (0, 1]");
+            return err(
+                "retry_fraction",
+                self.retry_fraction,
+                "a fraction in (0, 1]",
+            );
         }
         for (field, v) in [
             ("approach_height", self.approach_height),
@@ -124,7 +139,11 @@ impl Config {
         // The arm must be able to stop from the pass speed within the approach height.
         let a = self.limits().per_axis().max_acceleration[2];
         if self.pass_speed * self.pass_speed / a > 0.5 * self.approach_height {
-            return err("pass_speed", self.pass_speed, "slow enough to stop within half the approach height");
+            return err(
+                "pass_speed",
+                self.pass_speed,
+                "slow enough to stop within half the approach height",
+            );
         }
         let w = &self.workspace;
         for i in 0..3 {
@@ -149,12 +168,20 @@ mod tests {
     #[test]
     fn defaults_are_sound_and_bad_settings_are_named() {
         Config::default().check().unwrap();
-        let bad = Config { limit_fraction: 1.5, ..Config::default() };
+        let bad = Config {
+            limit_fraction: 1.5,
+            ..Config::default()
+        };
         assert_eq!(bad.check().unwrap_err().field, "limit_fraction");
-        let bad = Config { pass_speed: 2.0, ..Config::default() };
+        let bad = Config {
+            pass_speed: 2.0,
+            ..Config::default()
+        };
         assert_eq!(bad.check().unwrap_err().field, "pass_speed");
         let json = r#"{"approach_height": 0.05, "tool_ofset": 0.1}"#;
-        let e = serde_json::from_str::<Config>(json).unwrap_err().to_string();
+        let e = serde_json::from_str::<Config>(json)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("tool_ofset"), "{e}");
     }
 }

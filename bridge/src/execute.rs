@@ -4,7 +4,7 @@
 //! aborts with the reason).
 
 use crate::config::Config;
-use crate::motion::{Event, EventKind, MotionGenerator, StopReason, CYCLE};
+use crate::motion::{CYCLE, Event, EventKind, MotionGenerator, StopReason};
 use crate::plan::{self, Plan, Rejection};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;
@@ -16,8 +16,14 @@ use serde::{Deserialize, Serialize};
 pub enum Abort {
     /// The plan was refused: nothing moved.
     Rejected(Rejection),
-    /// The motion stopped (braked to rest) during a step, which moves `object`.
-    Stopped { step: usize, object: usize, label: String, reason: StopReason },
+    /// The motion stopped (braked to rest) during a step, which moves `object` (none on
+    /// the way home after the last step).
+    Stopped {
+        step: usize,
+        object: Option<usize>,
+        label: String,
+        reason: StopReason,
+    },
     /// The robot reported an error again after a recovery, or recovery failed.
     Robot { step: usize, error: String },
 }
@@ -26,7 +32,17 @@ impl std::fmt::Display for Abort {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Abort::Rejected(r) => write!(f, "{r}"),
-            Abort::Stopped { step, object, label, reason } => {
+            Abort::Stopped {
+                object: None,
+                reason,
+                ..
+            } => write!(f, "stopped on the way home after the last step: {reason}"),
+            Abort::Stopped {
+                step,
+                object: Some(object),
+                label,
+                reason,
+            } => {
                 write!(f, "stopped during step {step} (object {object}")?;
                 if !label.is_empty() {
                     write!(f, ", {label}")?;
@@ -81,7 +97,8 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
         }
     };
     let all = waypoints::expand(&valid, config);
-    let (mut generator, mut handles) = MotionGenerator::new(config, all.len() + 8, 4 * all.len() + 64);
+    let (mut generator, mut handles) =
+        MotionGenerator::new(config, all.len() + 8, 4 * all.len() + 64);
     push_all(&mut handles.waypoints, &all);
     let mut progress = Progress::default();
     let mut stats = crate::stats::LoopStats::default();
@@ -96,20 +113,31 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
             Ok(()) => {
                 if let Some(reason) = progress.stopped {
                     let step = progress.step;
-                    let object = valid.plan.steps.get(step).map_or(usize::MAX, |s| s.object);
-                    let label = valid.plan.label(object).to_string();
-                    outcome.abort = Some(Abort::Stopped { step, object, label, reason });
+                    let object = valid.plan.steps.get(step).map(|s| s.object);
+                    let label = object.map_or("", |o| valid.plan.label(o)).to_string();
+                    outcome.abort = Some(Abort::Stopped {
+                        step,
+                        object,
+                        label,
+                        reason,
+                    });
                 }
                 break;
             }
             Err(error) => {
                 let step = progress.step;
                 if !outcome.recovered.is_empty() {
-                    outcome.abort = Some(Abort::Robot { step, error: error.to_string() });
+                    outcome.abort = Some(Abort::Robot {
+                        step,
+                        error: error.to_string(),
+                    });
                     break;
                 }
                 if let Err(e) = arm.recover() {
-                    outcome.abort = Some(Abort::Robot { step, error: e.to_string() });
+                    outcome.abort = Some(Abort::Robot {
+                        step,
+                        error: e.to_string(),
+                    });
                     break;
                 }
                 outcome.recovered.push((step, error.to_string()));
@@ -130,7 +158,9 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
 fn push_all(queue: &mut rtrb::Producer<Waypoint>, all: &[Waypoint]) {
     for w in all {
         // The ring is sized to the plan, and a restart empties it first.
-        queue.push(*w).expect("the waypoint ring holds the whole plan");
+        queue
+            .push(*w)
+            .expect("the waypoint ring holds the whole plan");
     }
 }
 

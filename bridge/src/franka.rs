@@ -15,10 +15,22 @@ use std::time::Instant;
 pub fn ee_matrix(tip: [f64; 4], tool_offset: f64) -> [f64; 16] {
     let (s, c) = tip[3].sin_cos();
     [
-        c, s, 0.0, 0.0, //
-        s, -c, 0.0, 0.0, //
-        0.0, 0.0, -1.0, 0.0, //
-        tip[0], tip[1], tip[2] + tool_offset, 1.0,
+        c,
+        s,
+        0.0,
+        0.0, //
+        s,
+        -c,
+        0.0,
+        0.0, //
+        0.0,
+        0.0,
+        -1.0,
+        0.0, //
+        tip[0],
+        tip[1],
+        tip[2] + tool_offset,
+        1.0,
     ]
 }
 
@@ -26,7 +38,12 @@ pub fn ee_matrix(tip: [f64; 4], tool_offset: f64) -> [f64; 16] {
 pub fn tip_pose(m: &[f64; 16], tool_offset: f64, near: f64) -> [f64; 4] {
     let yaw = m[1].atan2(m[0]);
     let turns = ((near - yaw) / std::f64::consts::TAU).round();
-    [m[12], m[13], m[14] - tool_offset, yaw + turns * std::f64::consts::TAU]
+    [
+        m[12],
+        m[13],
+        m[14] - tool_offset,
+        yaw + turns * std::f64::consts::TAU,
+    ]
 }
 
 fn robot_error(e: dallebot_franka::Error) -> RobotError {
@@ -50,7 +67,11 @@ pub struct FrankaArm {
 }
 
 impl FrankaArm {
-    pub fn new(mut robot: Robot, tool_offset: f64, suction: SuctionThread) -> Result<FrankaArm, RobotError> {
+    pub fn new(
+        mut robot: Robot,
+        tool_offset: f64,
+        suction: SuctionThread,
+    ) -> Result<FrankaArm, RobotError> {
         let state = robot.read_once().map_err(robot_error)?;
         Ok(FrankaArm {
             pose: tip_pose(&state.o_t_ee, tool_offset, 0.0),
@@ -95,13 +116,19 @@ impl Arm for FrankaArm {
             link.set_suction(out.suction);
             *command = ee_matrix(out.command, offset);
             *pose = out.command;
-            if out.finished { Control::Finished } else { Control::Continue }
+            if out.finished {
+                Control::Finished
+            } else {
+                Control::Continue
+            }
         });
         result.map_err(robot_error)
     }
 
     fn recover(&mut self) -> Result<(), RobotError> {
-        self.robot.automatic_error_recovery().map_err(|e| RobotError::Recovery(e.message))?;
+        self.robot
+            .automatic_error_recovery()
+            .map_err(|e| RobotError::Recovery(e.message))?;
         let state = self.robot.read_once().map_err(robot_error)?;
         self.pose = tip_pose(&state.o_t_ee, self.tool_offset, self.pose[3]);
         Ok(())

@@ -3,19 +3,19 @@
 //! motion generator (Ruckig through a fixed-size binding), suction I/O, the watchdog, and the
 //! simulated Panda every test runs on.
 
-pub mod otg;
 pub mod config;
-pub mod limits;
-pub mod plan;
-pub mod waypoints;
-pub mod motion;
-pub mod stats;
-pub mod robot;
-pub mod sim;
 pub mod execute;
-pub mod sample;
-pub mod trace;
-pub mod rt;
-pub mod plots;
-pub mod suction;
 pub mod franka;
+pub mod limits;
+pub mod motion;
+pub mod otg;
+pub mod plan;
+pub mod plots;
+pub mod robot;
+pub mod rt;
+pub mod sample;
+pub mod sim;
+pub mod stats;
+pub mod suction;
+pub mod trace;
+pub mod waypoints;

@@ -22,8 +22,16 @@ pub struct CartesianLimits {
 
 /// The Panda's limits as libfranka documents them.
 pub const PANDA: CartesianLimits = CartesianLimits {
-    translation: Bounds { velocity: 1.7, acceleration: 13.0, jerk: 6500.0 },
-    rotation: Bounds { velocity: 2.5, acceleration: 25.0, jerk: 12500.0 },
+    translation: Bounds {
+        velocity: 1.7,
+        acceleration: 13.0,
+        jerk: 6500.0,
+    },
+    rotation: Bounds {
+        velocity: 2.5,
+        acceleration: 25.0,
+        jerk: 12500.0,
+    },
 };
 
 impl CartesianLimits {
@@ -34,7 +42,10 @@ impl CartesianLimits {
             acceleration: b.acceleration * fraction,
             jerk: b.jerk * fraction,
         };
-        CartesianLimits { translation: s(self.translation), rotation: s(self.rotation) }
+        CartesianLimits {
+            translation: s(self.translation),
+            rotation: s(self.rotation),
+        }
     }
 
     /// Per-axis limits for the generator (x, y, z, yaw) that keep the norm of the
@@ -129,21 +140,25 @@ impl Differentiator {
         if self.valid < 4 {
             return d;
         }
-        for i in 0..4 {
-            // Newton's divided differences: exact for a cubic on a non-uniform grid (a lost
-            // packet doubles a period). Times are relative to the newest sample.
-            let (t1, t2) = (h[0], h[0] + h[1]);
-            let t3 = t2 + h[2];
+        // Newton's divided differences: exact for a cubic on a non-uniform grid (a lost
+        // packet doubles a period). Times are relative to the newest sample.
+        let (t1, t2) = (h[0], h[0] + h[1]);
+        let t3 = t2 + h[2];
+        for (i, ((v, a), j)) in d
+            .velocity
+            .iter_mut()
+            .zip(&mut d.acceleration)
+            .zip(&mut d.jerk)
+            .enumerate()
+        {
             let v0 = (p[0][i] - p[1][i]) / h[0];
             let v1 = (p[1][i] - p[2][i]) / h[1];
             let v2 = (p[2][i] - p[3][i]) / h[2];
             let d20 = (v0 - v1) / t2;
             let d21 = (v1 - v2) / (t3 - t1);
-            let a0 = 2.0 * d20;
-            let j0 = 6.0 * (d20 - d21) / t3;
-            d.velocity[i] = v0;
-            d.acceleration[i] = a0;
-            d.jerk[i] = j0;
+            *v = v0;
+            *a = 2.0 * d20;
+            *j = 6.0 * (d20 - d21) / t3;
         }
         d
     }
@@ -154,27 +169,52 @@ pub fn check(d: &Derivatives, limits: &CartesianLimits) -> Result<(), Violation>
     let norm = |v: &[f64; 4]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     let tol = 1.0 + 1e-6;
     let checks = [
-        (Motion::Translation, Quantity::Velocity, norm(&d.velocity), limits.translation.velocity),
+        (
+            Motion::Translation,
+            Quantity::Velocity,
+            norm(&d.velocity),
+            limits.translation.velocity,
+        ),
         (
             Motion::Translation,
             Quantity::Acceleration,
             norm(&d.acceleration),
             limits.translation.acceleration,
         ),
-        (Motion::Translation, Quantity::Jerk, norm(&d.jerk), limits.translation.jerk),
-        (Motion::Rotation, Quantity::Velocity, d.velocity[3].abs(), limits.rotation.velocity),
+        (
+            Motion::Translation,
+            Quantity::Jerk,
+            norm(&d.jerk),
+            limits.translation.jerk,
+        ),
+        (
+            Motion::Rotation,
+            Quantity::Velocity,
+            d.velocity[3].abs(),
+            limits.rotation.velocity,
+        ),
         (
             Motion::Rotation,
             Quantity::Acceleration,
             d.acceleration[3].abs(),
             limits.rotation.acceleration,
         ),
-        (Motion::Rotation, Quantity::Jerk, d.jerk[3].abs(), limits.rotation.jerk),
+        (
+            Motion::Rotation,
+            Quantity::Jerk,
+            d.jerk[3].abs(),
+            limits.rotation.jerk,
+        ),
     ];
     for (kind, quantity, value, limit) in checks {
-        // A NaN compares false: treat it as beyond every limit.
-        if !(value <= limit * tol) {
-            return Err(Violation { kind, quantity, value, limit });
+        // A NaN is beyond every limit.
+        if value.is_nan() || value > limit * tol {
+            return Err(Violation {
+                kind,
+                quantity,
+                value,
+                limit,
+            });
         }
     }
     Ok(())
@@ -212,7 +252,10 @@ mod tests {
         // 10 mm in 1 ms is 10 m/s; every derivative is over, velocity is reported first.
         assert_eq!(v.quantity, Quantity::Velocity);
         assert!(check(&Derivatives::default(), &PANDA).is_ok());
-        let nan = Derivatives { velocity: [f64::NAN; 4], ..Default::default() };
+        let nan = Derivatives {
+            velocity: [f64::NAN; 4],
+            ..Default::default()
+        };
         assert!(check(&nan, &PANDA).is_err());
     }
 

@@ -1,18 +1,31 @@
-//! `dallebot-bridge`: runs pick-and-place plans on the arm.
+//! `dallebot-bridge`: runs pick-and-place plans on the simulated Panda (`sim`) or a real one
+//! through libfranka (`franka`).
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dallebot_bridge::config::Config;
-use dallebot_bridge::execute::{Abort, execute};
-use dallebot_bridge::plan;
-use dallebot_bridge::sim::{Pacing, SimPanda};
+use dallebot_bridge::execute::{Abort, Outcome, execute};
+use dallebot_bridge::franka::FrankaArm;
+use dallebot_bridge::plan::{self, Plan};
 use dallebot_bridge::robot::TraceSample;
+use dallebot_bridge::sim::{Pacing, SimPanda};
+use dallebot_bridge::suction::{
+    FrankaVacuum, SerialValve, SuctionDevice, SuctionThread, ValveProtocol,
+};
 use dallebot_bridge::trace;
 use std::io::{BufWriter, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "dallebot-bridge", version, about = "The realtime arm bridge of dallebot")]
+#[command(
+    name = "dallebot-bridge",
+    version,
+    about = "The realtime arm bridge of dallebot"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -39,45 +52,141 @@ enum Command {
         #[arg(long)]
         cpu: Option<usize>,
     },
+    /// Executes a plan.json on a Panda through libfranka (a build with --features libfranka).
+    Franka {
+        /// The robot controller's address (the FCI address set in Desk).
+        #[arg(long)]
+        address: String,
+        #[arg(long)]
+        plan: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// `franka` (the vacuum gripper on the robot) or `serial:<device>` (a valve
+        /// controller speaking the line protocol of --valve-protocol).
+        #[arg(long, default_value = "franka")]
+        suction: String,
+        /// The serial valve's line protocol (JSON; every field optional, see the README).
+        #[arg(long)]
+        valve_protocol: Option<PathBuf>,
+        /// Pin the control loop to this CPU.
+        #[arg(long)]
+        cpu: Option<usize>,
+        /// Run without realtime scheduling (libfranka's RealtimeConfig::kIgnore): only for
+        /// trying out, never next to people.
+        #[arg(long)]
+        no_realtime: bool,
+    },
 }
 
-fn main() -> std::process::ExitCode {
+fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            std::process::ExitCode::from(2)
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn read_json<T: serde::de::DeserializeOwned + Default>(
+    path: Option<&PathBuf>,
+    what: &str,
+) -> Result<T> {
+    match path {
+        None => Ok(T::default()),
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not {what}", p.display()))
         }
     }
 }
 
 fn load_config(path: Option<&PathBuf>) -> Result<Config> {
-    let config = match path {
-        None => Config::default(),
-        Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{}: not bridge settings", p.display()))?
-        }
-    };
+    let config: Config = read_json(path, "bridge settings")?;
     config.check()?;
     Ok(config)
 }
 
-fn run() -> Result<std::process::ExitCode> {
-    let Command::Sim { plan: plan_path, trace: trace_path, config, live, cpu } = Cli::parse().command;
-    let config = load_config(config.as_ref())?;
-    let bytes = std::fs::read(&plan_path).with_context(|| format!("reading {}", plan_path.display()))?;
-    let plan = match plan::parse(&bytes) {
+/// Reads a plan; a plan that is not one is reported like any rejection (exit code 1).
+fn load_plan(path: &Path) -> Result<std::result::Result<Plan, String>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(plan::parse(&bytes).map_err(|r| format!("{}: {r}", path.display())))
+}
+
+/// Ctrl-C stops the arm: the generator brakes within the limits.
+fn stop_on_ctrl_c(stop: Arc<AtomicBool>) -> Result<()> {
+    ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")
+}
+
+fn report(plan_path: &Path, outcome: &Outcome, violations: usize) -> ExitCode {
+    println!(
+        "duration {:.3} s; steps done {}/{}; violations {violations}",
+        outcome.duration, outcome.steps_done, outcome.steps
+    );
+    println!("loop: {}", outcome.stats);
+    for (step, error) in &outcome.recovered {
+        println!("recovered from a robot error in step {step}: {error}");
+    }
+    match &outcome.abort {
+        Some(Abort::Rejected(r)) => eprintln!("{}: {r}", plan_path.display()),
+        Some(other) => eprintln!("{other}"),
+        None => {}
+    }
+    if violations > 0 || outcome.abort.is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
+fn run() -> Result<ExitCode> {
+    match Cli::parse().command {
+        Command::Sim {
+            plan,
+            trace,
+            config,
+            live,
+            cpu,
+        } => sim(&plan, trace.as_deref(), config.as_ref(), live, cpu),
+        Command::Franka {
+            address,
+            plan,
+            config,
+            suction,
+            valve_protocol,
+            cpu,
+            no_realtime,
+        } => franka(
+            &address,
+            &plan,
+            config.as_ref(),
+            &suction,
+            valve_protocol.as_ref(),
+            cpu,
+            !no_realtime,
+        ),
+    }
+}
+
+fn sim(
+    plan_path: &Path,
+    trace_path: Option<&Path>,
+    config: Option<&PathBuf>,
+    live: bool,
+    cpu: Option<usize>,
+) -> Result<ExitCode> {
+    let config = load_config(config)?;
+    let plan = match load_plan(plan_path)? {
         Ok(p) => p,
         Err(rejection) => {
-            eprintln!("{}: {rejection}", plan_path.display());
-            return Ok(std::process::ExitCode::from(1));
+            eprintln!("{rejection}");
+            return Ok(ExitCode::from(1));
         }
     };
     let mut arm = SimPanda::new(config.home, SimPanda::objects_of(&plan));
-    let stop = arm.stop.clone();
-    ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
+    stop_on_ctrl_c(arm.stop.clone())?;
     if live {
         arm.pacing = Pacing::Live;
         for warning in dallebot_bridge::rt::prepare(80, cpu) {
@@ -88,34 +197,70 @@ fn run() -> Result<std::process::ExitCode> {
         arm.record_trace();
     }
     let outcome = execute(plan, &config, &mut arm);
-    if let (Some(path), Some(samples)) = (&trace_path, &arm.trace) {
+    if let (Some(path), Some(samples)) = (trace_path, &arm.trace) {
         write_trace(path, samples, config.tool_offset)
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    println!(
-        "duration {:.3} s; steps done {}/{}; violations {}",
-        outcome.duration,
-        outcome.steps_done,
-        outcome.steps,
-        arm.violations.len()
-    );
-    println!("loop: {}", outcome.stats);
-    for (step, error) in &outcome.recovered {
-        println!("recovered from a robot error in step {step}: {error}");
-    }
-    if let Some(abort) = &outcome.abort {
-        match abort {
-            Abort::Rejected(r) => eprintln!("{}: {r}", plan_path.display()),
-            other => eprintln!("{other}"),
-        }
-    }
-    if !arm.violations.is_empty() || outcome.abort.is_some() {
-        return Ok(std::process::ExitCode::from(1));
-    }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(report(plan_path, &outcome, arm.violations.len()))
 }
 
-fn write_trace(path: &PathBuf, samples: &[TraceSample], tool_offset: f64) -> std::io::Result<()> {
+fn franka(
+    address: &str,
+    plan_path: &Path,
+    config: Option<&PathBuf>,
+    suction: &str,
+    valve_protocol: Option<&PathBuf>,
+    cpu: Option<usize>,
+    enforce_realtime: bool,
+) -> Result<ExitCode> {
+    let config = load_config(config)?;
+    let plan = match load_plan(plan_path)? {
+        Ok(p) => p,
+        Err(rejection) => {
+            eprintln!("{rejection}");
+            return Ok(ExitCode::from(1));
+        }
+    };
+    // Refuse a bad plan before touching the robot.
+    if let Err(rejection) = plan::validate(plan.clone(), &config) {
+        eprintln!("{}: {rejection}", plan_path.display());
+        return Ok(ExitCode::from(1));
+    }
+    for warning in dallebot_bridge::rt::prepare(80, cpu) {
+        eprintln!("warning: {warning}");
+    }
+    let device: Box<dyn SuctionDevice> = if suction == "franka" {
+        let gripper = dallebot_franka::VacuumGripper::connect(address)
+            .with_context(|| format!("connecting to the vacuum gripper at {address}"))?;
+        Box::new(FrankaVacuum { gripper, level: 80 })
+    } else if let Some(path) = suction.strip_prefix("serial:") {
+        let protocol: ValveProtocol = read_json(valve_protocol, "a valve protocol")?;
+        Box::new(SerialValve::open(path, protocol).map_err(anyhow::Error::msg)?)
+    } else {
+        bail!("--suction {suction}: use `franka` or `serial:<device>`");
+    };
+    let suction = SuctionThread::spawn(
+        device,
+        Duration::from_secs_f64(config.vacuum_timeout),
+        Duration::from_millis(5),
+    );
+    let robot = dallebot_franka::Robot::connect(address, enforce_realtime)
+        .with_context(|| format!("connecting to the Panda at {address}"))?;
+    let mut arm = FrankaArm::new(robot, config.tool_offset, suction).map_err(anyhow::Error::msg)?;
+    stop_on_ctrl_c(arm.stop.clone())?;
+    // Standalone, this process is the dataflow: it beats while it is alive and scheduled.
+    let counter = arm.heartbeat.clone();
+    std::thread::spawn(move || {
+        loop {
+            counter.fetch_add(1, Ordering::Release);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    let outcome = execute(plan, &config, &mut arm);
+    Ok(report(plan_path, &outcome, 0))
+}
+
+fn write_trace(path: &Path, samples: &[TraceSample], tool_offset: f64) -> std::io::Result<()> {
     let mut out = BufWriter::new(std::fs::File::create(path)?);
     writeln!(out, "{}", trace::HEADER)?;
     for s in samples {

@@ -5,7 +5,7 @@
 //! events from another.
 
 use crate::config::Config;
-use crate::limits::{self, CartesianLimits, Differentiator, Violation, PANDA};
+use crate::limits::{self, CartesianLimits, Differentiator, PANDA, Violation};
 use crate::otg::{Kinematic, Otg, Progress};
 use crate::waypoints::{Action, Phase, Waypoint};
 use serde::{Deserialize, Serialize};
@@ -66,12 +66,18 @@ impl std::fmt::Display for StopReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             StopReason::HeartbeatLost => write!(f, "the dataflow's heartbeat stopped"),
-            StopReason::PlanStalled => write!(f, "the plan stream stopped while the arm was moving"),
+            StopReason::PlanStalled => {
+                write!(f, "the plan stream stopped while the arm was moving")
+            }
             StopReason::PartLost => write!(f, "vacuum was lost while carrying the part"),
             StopReason::NoVacuum => write!(f, "no vacuum at the pick within the timeout"),
             StopReason::Requested => write!(f, "stop requested by the operator"),
-            StopReason::Generator(code) => write!(f, "the trajectory generator failed (Ruckig {code})"),
-            StopReason::Guard => write!(f, "the continuity guard caught a command beyond the limits"),
+            StopReason::Generator(code) => {
+                write!(f, "the trajectory generator failed (Ruckig {code})")
+            }
+            StopReason::Guard => {
+                write!(f, "the continuity guard caught a command beyond the limits")
+            }
         }
     }
 }
@@ -79,15 +85,23 @@ impl std::fmt::Display for StopReason {
 /// What happened, for the non-realtime side.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum EventKind {
-    Reached { phase: Phase },
+    Reached {
+        phase: Phase,
+    },
     Gripped,
     Released,
     /// Braking began.
-    Braking { reason: StopReason },
+    Braking {
+        reason: StopReason,
+    },
     /// The arm is at rest after a stop.
-    Stopped { reason: StopReason },
+    Stopped {
+        reason: StopReason,
+    },
     /// The guard refused a command.
-    Guard { violation: Violation },
+    Guard {
+        violation: Violation,
+    },
     /// The final target is reached and the arm settled on it.
     Settled,
 }
@@ -106,15 +120,22 @@ enum Mode {
     Start,
     Moving(Waypoint),
     /// At a pick with suction on, until vacuum or the deadline (cycle).
-    Gripping { deadline: u64 },
+    Gripping {
+        deadline: u64,
+    },
     /// At a place with suction off, until the cycle.
-    Releasing { until: u64 },
+    Releasing {
+        until: u64,
+    },
     /// At rest, waiting for waypoints.
     Idle,
     Braking(StopReason),
     /// Holding `target` until the measured pose is on it; then the motion ends, stopped
     /// for the reason (or finished, for none).
-    Settling { target: [f64; 4], stopped: Option<StopReason> },
+    Settling {
+        target: [f64; 4],
+        stopped: Option<StopReason>,
+    },
     Done,
 }
 
@@ -188,7 +209,13 @@ impl MotionGenerator {
             vacuum_missing_since: None,
             heartbeat: (0, 0),
         };
-        (generator, Handles { waypoints: wp_tx, events: ev_rx })
+        (
+            generator,
+            Handles {
+                waypoints: wp_tx,
+                events: ev_rx,
+            },
+        )
     }
 
     /// Makes the generator start a new motion from the measured pose at the next call, and
@@ -219,11 +246,18 @@ impl MotionGenerator {
         if self.mode == Mode::Start {
             // The first call of a motion (duration 0 in libfranka) must command exactly the
             // pose the robot is at.
-            self.state = Kinematic { position: input.commanded, ..Kinematic::default() };
+            self.state = Kinematic {
+                position: input.commanded,
+                ..Kinematic::default()
+            };
             self.guard.reset(input.commanded);
             self.heartbeat = (input.heartbeat, self.cycle);
             self.next_waypoint();
-            return CycleOutput { command: input.commanded, suction: self.suction, finished: false };
+            return CycleOutput {
+                command: input.commanded,
+                suction: self.suction,
+                finished: false,
+            };
         }
         let periods = input.periods.clamp(1, MAX_CATCH_UP);
         for _ in 0..periods {
@@ -259,7 +293,9 @@ impl MotionGenerator {
                     self.next_waypoint();
                 } else if self.cycle >= deadline {
                     // At rest already: the stop is immediate.
-                    self.emit(EventKind::Stopped { reason: StopReason::NoVacuum });
+                    self.emit(EventKind::Stopped {
+                        reason: StopReason::NoVacuum,
+                    });
                     self.mode = Mode::Done;
                 }
             }
@@ -277,12 +313,16 @@ impl MotionGenerator {
                     self.state.velocity = [0.0; 4];
                     self.state.acceleration = [0.0; 4];
                     let target = self.state.position;
-                    self.mode = Mode::Settling { target, stopped: Some(reason) };
+                    self.mode = Mode::Settling {
+                        target,
+                        stopped: Some(reason),
+                    };
                 }
             },
             Mode::Settling { target, stopped } => {
-                let error =
-                    (0..4).map(|i| (input.measured[i] - target[i]).abs()).fold(0.0, f64::max);
+                let error = (0..4)
+                    .map(|i| (input.measured[i] - target[i]).abs())
+                    .fold(0.0, f64::max);
                 // The measured pose is the previous command: the arm has been on the target
                 // for a cycle, so the motion ends at rest.
                 if error <= self.timing.settle_tolerance {
@@ -299,8 +339,15 @@ impl MotionGenerator {
 
     /// The watchdog, the operator stop and the vacuum check, once per call.
     fn watch(&mut self, input: &CycleInput) {
-        if matches!(self.mode, Mode::Done | Mode::Braking(_) | Mode::Settling { stopped: Some(_), .. })
-        {
+        if matches!(
+            self.mode,
+            Mode::Done
+                | Mode::Braking(_)
+                | Mode::Settling {
+                    stopped: Some(_),
+                    ..
+                }
+        ) {
             return;
         }
         if input.stop {
@@ -319,7 +366,7 @@ impl MotionGenerator {
                 // The part is gone: nothing to hold any more.
                 self.holding = false;
                 self.suction = false;
-                return self.brake(StopReason::PartLost);
+                self.brake(StopReason::PartLost);
             }
         } else {
             self.vacuum_missing_since = None;
@@ -334,19 +381,28 @@ impl MotionGenerator {
     }
 
     fn arrive(&mut self, waypoint: Waypoint) {
-        self.emit(EventKind::Reached { phase: waypoint.phase });
+        self.emit(EventKind::Reached {
+            phase: waypoint.phase,
+        });
         match waypoint.action {
             // Suction switches from the next cycle on, when the arm is at rest on the point.
             Action::SuctionOn => {
-                self.mode = Mode::Gripping { deadline: self.cycle + self.timing.vacuum_timeout };
+                self.mode = Mode::Gripping {
+                    deadline: self.cycle + self.timing.vacuum_timeout,
+                };
             }
             Action::SuctionOff => {
-                self.mode = Mode::Releasing { until: self.cycle + self.timing.release };
+                self.mode = Mode::Releasing {
+                    until: self.cycle + self.timing.release,
+                };
             }
             Action::None if waypoint.last => {
                 // Ruckig ends on the target up to rounding; hold exactly it.
                 self.state.position = waypoint.target;
-                self.mode = Mode::Settling { target: waypoint.target, stopped: None }
+                self.mode = Mode::Settling {
+                    target: waypoint.target,
+                    stopped: None,
+                }
             }
             Action::None => self.next_waypoint(),
         }
@@ -382,9 +438,125 @@ impl MotionGenerator {
     }
 
     fn emit(&mut self, kind: EventKind) {
-        let event = Event { cycle: self.cycle, step: self.step, kind };
+        let event = Event {
+            cycle: self.cycle,
+            step: self.step,
+            kind,
+        };
         if self.events.push(event).is_err() {
             self.events_dropped += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::{Plan, Pose, Step, validate};
+    use crate::waypoints::expand;
+
+    fn waypoints(config: &Config) -> Vec<Waypoint> {
+        let step = Step {
+            object: 0,
+            pick: Pose {
+                x: 0.4,
+                y: 0.2,
+                z: 0.02,
+                yaw: 0.0,
+            },
+            place: Pose {
+                x: 0.5,
+                y: -0.2,
+                z: 0.02,
+                yaw: 1.0,
+            },
+            intermediate: false,
+        };
+        expand(
+            &validate(
+                Plan {
+                    objects: vec![],
+                    steps: vec![step],
+                },
+                config,
+            )
+            .unwrap(),
+            config,
+        )
+    }
+
+    /// Runs against an ideal arm until finished; returns the events.
+    fn run(
+        generator: &mut MotionGenerator,
+        handles: &mut Handles,
+        stop_at: Option<u64>,
+        home: [f64; 4],
+    ) -> Vec<Event> {
+        let mut input = CycleInput {
+            measured: home,
+            commanded: home,
+            ..CycleInput::default()
+        };
+        for n in 0..200_000u64 {
+            let out = generator.cycle(&input);
+            input = CycleInput {
+                measured: out.command,
+                commanded: out.command,
+                periods: 1,
+                vacuum: out.suction,
+                heartbeat: n / 10,
+                stop: stop_at.is_some_and(|at| n >= at),
+            };
+            if out.finished {
+                break;
+            }
+        }
+        std::iter::from_fn(|| handles.events.pop().ok()).collect()
+    }
+
+    fn stopped(events: &[Event]) -> Option<StopReason> {
+        events.iter().find_map(|e| match e.kind {
+            EventKind::Stopped { reason } => Some(reason),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn a_plan_stream_that_stops_mid_motion_brakes() {
+        let config = Config::default();
+        let all = waypoints(&config);
+        let (mut generator, mut handles) = MotionGenerator::new(&config, all.len(), 64);
+        // Only up to the lift, which the arm passes moving: then nothing more arrives.
+        for w in &all[..3] {
+            handles.waypoints.push(*w).unwrap();
+        }
+        let events = run(&mut generator, &mut handles, None, config.home);
+        assert_eq!(stopped(&events), Some(StopReason::PlanStalled));
+        assert!(events.iter().any(|e| e.kind == EventKind::Gripped));
+    }
+
+    #[test]
+    fn an_operator_stop_brakes_and_a_whole_plan_settles() {
+        let config = Config::default();
+        let all = waypoints(&config);
+        let (mut generator, mut handles) = MotionGenerator::new(&config, all.len(), 64);
+        for w in &all {
+            handles.waypoints.push(*w).unwrap();
+        }
+        let events = run(&mut generator, &mut handles, Some(300), config.home);
+        assert_eq!(stopped(&events), Some(StopReason::Requested));
+
+        let (mut generator, mut handles) = MotionGenerator::new(&config, all.len(), 64);
+        for w in &all {
+            handles.waypoints.push(*w).unwrap();
+        }
+        let events = run(&mut generator, &mut handles, None, config.home);
+        assert_eq!(stopped(&events), None);
+        assert_eq!(events.last().map(|e| e.kind), Some(EventKind::Settled));
+        let released = events
+            .iter()
+            .filter(|e| e.kind == EventKind::Released)
+            .count();
+        assert_eq!(released, 1);
     }
 }

@@ -113,14 +113,21 @@ mod tests {
     use super::*;
 
     fn limits() -> Limits {
-        Limits { max_velocity: [1.0; 4], max_acceleration: [2.0; 4], max_jerk: [10.0; 4] }
+        Limits {
+            max_velocity: [1.0; 4],
+            max_acceleration: [2.0; 4],
+            max_jerk: [10.0; 4],
+        }
     }
 
     #[test]
     fn reaches_the_target_at_rest_within_the_limits() {
         let mut otg = Otg::new(0.001, &limits());
         let mut state = Kinematic::default();
-        let target = Kinematic { position: [0.3, -0.2, 0.1, 1.0], ..Default::default() };
+        let target = Kinematic {
+            position: [0.3, -0.2, 0.1, 1.0],
+            ..Default::default()
+        };
         otg.retarget(&state, &target);
         let mut cycles = 0;
         loop {
@@ -149,7 +156,10 @@ mod tests {
     #[test]
     fn brakes_to_rest() {
         let mut otg = Otg::new(0.001, &limits());
-        let moving = Kinematic { velocity: [0.5, 0.0, -0.5, 0.2], ..Default::default() };
+        let moving = Kinematic {
+            velocity: [0.5, 0.0, -0.5, 0.2],
+            ..Default::default()
+        };
         otg.brake(&moving);
         let mut next = Kinematic::default();
         let mut n = 0;
@@ -164,7 +174,10 @@ mod tests {
     #[test]
     fn refuses_a_non_finite_target() {
         let mut otg = Otg::new(0.001, &limits());
-        let target = Kinematic { position: [f64::NAN, 0.0, 0.0, 0.0], ..Default::default() };
+        let target = Kinematic {
+            position: [f64::NAN, 0.0, 0.0, 0.0],
+            ..Default::default()
+        };
         otg.retarget(&Kinematic::default(), &target);
         assert!(otg.update(&mut Kinematic::default()).is_err());
     }

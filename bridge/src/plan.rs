@@ -43,7 +43,10 @@ pub struct Plan {
 
 impl Plan {
     pub fn label(&self, object: usize) -> &str {
-        self.objects.iter().find(|o| o.id == object).map_or("", |o| o.label.as_str())
+        self.objects
+            .iter()
+            .find(|o| o.id == object)
+            .map_or("", |o| o.label.as_str())
     }
 }
 
@@ -52,19 +55,48 @@ impl Plan {
 pub enum Reason {
     /// The bytes are not a plan (with the parser's message, which names line and column).
     Unreadable(String),
-    TooManySteps { steps: usize, limit: usize },
-    NotFinite { field: String },
-    OutsideWorkspace { field: String, value: f64, min: f64, max: f64 },
-    BelowTable { field: String, z: f64, table_z: f64 },
-    BeyondReach { field: String, distance: f64, limit: f64 },
-    RotationTooLarge { rotation: f64, limit: f64 },
+    TooManySteps {
+        steps: usize,
+        limit: usize,
+    },
+    NotFinite {
+        field: String,
+    },
+    OutsideWorkspace {
+        field: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    BelowTable {
+        field: String,
+        z: f64,
+        table_z: f64,
+    },
+    BeyondReach {
+        field: String,
+        distance: f64,
+        limit: f64,
+    },
+    RotationTooLarge {
+        rotation: f64,
+        limit: f64,
+    },
     /// Pick and place are the same pose: the step would move nothing.
     EmptyStep,
-    DuplicateStep { of: usize },
+    DuplicateStep {
+        of: usize,
+    },
     /// The step picks its object where no earlier step left it.
-    NotWhereLeft { object: usize, distance: f64 },
+    NotWhereLeft {
+        object: usize,
+        distance: f64,
+    },
     /// Another object is already at the pick or place point.
-    Occupied { field: String, by: usize },
+    Occupied {
+        field: String,
+        by: usize,
+    },
 }
 
 /// A refused plan: which step (none for the whole message) and why.
@@ -86,14 +118,23 @@ impl fmt::Display for Rejection {
                 write!(f, "{steps} steps, more than the {limit} a plan may have")
             }
             Reason::NotFinite { field } => write!(f, "{field} is not a finite number"),
-            Reason::OutsideWorkspace { field, value, min, max } => write!(
+            Reason::OutsideWorkspace {
+                field,
+                value,
+                min,
+                max,
+            } => write!(
                 f,
                 "{field} = {value:.4} m is outside the workspace [{min:.3}, {max:.3}] (setting `workspace`)"
             ),
             Reason::BelowTable { field, z, table_z } => {
                 write!(f, "{field} = {z:.4} m is below the table at {table_z:.3} m")
             }
-            Reason::BeyondReach { field, distance, limit } => write!(
+            Reason::BeyondReach {
+                field,
+                distance,
+                limit,
+            } => write!(
                 f,
                 "{field} is {distance:.3} m from the base axis, beyond the reach of {limit:.3} m (reach minus margin)"
             ),
@@ -111,7 +152,10 @@ impl fmt::Display for Rejection {
                 distance * 1e3
             ),
             Reason::Occupied { field, by } => {
-                write!(f, "{field} is where object {by} lies at that point of the plan")
+                write!(
+                    f,
+                    "{field} is where object {by} lies at that point of the plan"
+                )
             }
         }
     }
@@ -136,8 +180,10 @@ pub struct ValidPlan {
 
 /// Reads plan.json bytes.
 pub fn parse(bytes: &[u8]) -> Result<Plan, Rejection> {
-    serde_json::from_slice(bytes)
-        .map_err(|e| Rejection { step: None, reason: Reason::Unreadable(e.to_string()) })
+    serde_json::from_slice(bytes).map_err(|e| Rejection {
+        step: None,
+        reason: Reason::Unreadable(e.to_string()),
+    })
 }
 
 /// `angle` wrapped into (-pi, pi].
@@ -149,20 +195,29 @@ pub fn wrap(angle: f64) -> f64 {
 /// Checks every step of a plan against the settings, in order.
 pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
     if plan.steps.len() > MAX_STEPS {
-        let reason = Reason::TooManySteps { steps: plan.steps.len(), limit: MAX_STEPS };
+        let reason = Reason::TooManySteps {
+            steps: plan.steps.len(),
+            limit: MAX_STEPS,
+        };
         return Err(Rejection { step: None, reason });
     }
     // Where each object's suction point is at this point of the plan (known once touched).
     let mut at: Vec<(usize, [f64; 3])> = Vec::new();
     let mut rotations = Vec::with_capacity(plan.steps.len());
     for (i, step) in plan.steps.iter().enumerate() {
-        let reject = |reason| Rejection { step: Some(i), reason };
+        let reject = |reason| Rejection {
+            step: Some(i),
+            reason,
+        };
         for (name, pose) in [("pick", &step.pick), ("place", &step.place)] {
             check_pose(name, pose, config).map_err(reject)?;
         }
         let rotation = wrap(step.place.yaw - step.pick.yaw);
         if rotation.abs() > config.max_rotation {
-            return Err(reject(Reason::RotationTooLarge { rotation, limit: config.max_rotation }));
+            return Err(reject(Reason::RotationTooLarge {
+                rotation,
+                limit: config.max_rotation,
+            }));
         }
         let pick = [step.pick.x, step.pick.y, step.pick.z];
         let place = [step.place.x, step.place.y, step.place.z];
@@ -176,21 +231,31 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
             Some(k) => {
                 let d = distance(at[k].1, pick);
                 if d > PICK_TOLERANCE {
-                    return Err(reject(Reason::NotWhereLeft { object: step.object, distance: d }));
+                    return Err(reject(Reason::NotWhereLeft {
+                        object: step.object,
+                        distance: d,
+                    }));
                 }
                 at[k].1 = place;
             }
             None => {
                 if let Some((by, _)) = at.iter().find(|(_, p)| planar(*p, pick) < OCCUPIED) {
-                    return Err(reject(Reason::Occupied { field: "pick".into(), by: *by }));
+                    return Err(reject(Reason::Occupied {
+                        field: "pick".into(),
+                        by: *by,
+                    }));
                 }
                 at.push((step.object, place));
             }
         }
-        if let Some((by, _)) =
-            at.iter().find(|(o, p)| *o != step.object && planar(*p, place) < OCCUPIED)
+        if let Some((by, _)) = at
+            .iter()
+            .find(|(o, p)| *o != step.object && planar(*p, place) < OCCUPIED)
         {
-            return Err(reject(Reason::Occupied { field: "place".into(), by: *by }));
+            return Err(reject(Reason::Occupied {
+                field: "place".into(),
+                by: *by,
+            }));
         }
         rotations.push(rotation);
     }
@@ -198,18 +263,33 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
 }
 
 fn check_pose(name: &str, pose: &Pose, config: &Config) -> Result<(), Reason> {
-    let fields = [("x", pose.x), ("y", pose.y), ("z", pose.z), ("yaw", pose.yaw)];
+    let fields = [
+        ("x", pose.x),
+        ("y", pose.y),
+        ("z", pose.z),
+        ("yaw", pose.yaw),
+    ];
     for (axis, v) in fields {
         if !v.is_finite() {
-            return Err(Reason::NotFinite { field: format!("{name}.{axis}") });
+            return Err(Reason::NotFinite {
+                field: format!("{name}.{axis}"),
+            });
         }
     }
     if pose.z < config.table_z {
-        return Err(Reason::BelowTable { field: format!("{name}.z"), z: pose.z, table_z: config.table_z });
+        return Err(Reason::BelowTable {
+            field: format!("{name}.z"),
+            z: pose.z,
+            table_z: config.table_z,
+        });
     }
     let w = &config.workspace;
     // The approach point above it must be inside too.
-    let coords = [("x", pose.x), ("y", pose.y), ("z", pose.z + config.approach_height)];
+    let coords = [
+        ("x", pose.x),
+        ("y", pose.y),
+        ("z", pose.z + config.approach_height),
+    ];
     for (k, (axis, v)) in coords.into_iter().enumerate() {
         if v < w.min[k] || v > w.max[k] {
             let field = if axis == "z" {
@@ -217,13 +297,22 @@ fn check_pose(name: &str, pose: &Pose, config: &Config) -> Result<(), Reason> {
             } else {
                 format!("{name}.{axis}")
             };
-            return Err(Reason::OutsideWorkspace { field, value: v, min: w.min[k], max: w.max[k] });
+            return Err(Reason::OutsideWorkspace {
+                field,
+                value: v,
+                min: w.min[k],
+                max: w.max[k],
+            });
         }
     }
     let radial = pose.x.hypot(pose.y);
     let limit = config.reach - config.reach_margin;
     if radial > limit {
-        return Err(Reason::BeyondReach { field: name.into(), distance: radial, limit });
+        return Err(Reason::BeyondReach {
+            field: name.into(),
+            distance: radial,
+            limit,
+        });
     }
     Ok(())
 }
@@ -245,11 +334,19 @@ mod tests {
     }
 
     fn step(object: usize, pick: Pose, place: Pose) -> Step {
-        Step { object, pick, place, intermediate: false }
+        Step {
+            object,
+            pick,
+            place,
+            intermediate: false,
+        }
     }
 
     fn plan(steps: Vec<Step>) -> Plan {
-        Plan { objects: vec![], steps }
+        Plan {
+            objects: vec![],
+            steps,
+        }
     }
 
     fn rejected(p: Plan) -> Rejection {
@@ -275,23 +372,39 @@ mod tests {
         bad.place.y = f64::NAN;
         let r = rejected(plan(vec![good, bad]));
         assert_eq!(r.step, Some(1));
-        assert_eq!(r.reason, Reason::NotFinite { field: "place.y".into() });
+        assert_eq!(
+            r.reason,
+            Reason::NotFinite {
+                field: "place.y".into()
+            }
+        );
 
         let mut bad = good;
         bad.pick.x = 2.0;
-        assert!(matches!(rejected(plan(vec![bad])).reason, Reason::OutsideWorkspace { ref field, .. } if field == "pick.x"));
+        assert!(
+            matches!(rejected(plan(vec![bad])).reason, Reason::OutsideWorkspace { ref field, .. } if field == "pick.x")
+        );
         let mut bad = good;
         bad.place.z = -0.01;
-        assert!(matches!(rejected(plan(vec![bad])).reason, Reason::BelowTable { .. }));
+        assert!(matches!(
+            rejected(plan(vec![bad])).reason,
+            Reason::BelowTable { .. }
+        ));
         let mut bad = good;
         bad.place = pose(0.8, 0.5, 0.0);
-        assert!(matches!(rejected(plan(vec![bad])).reason, Reason::BeyondReach { .. }));
+        assert!(matches!(
+            rejected(plan(vec![bad])).reason,
+            Reason::BeyondReach { .. }
+        ));
         let mut bad = good;
         bad.place.z = 0.55;
         let r = rejected(plan(vec![bad]));
         assert!(r.to_string().contains("place.z + approach_height"), "{r}");
 
-        let config = Config { max_rotation: 1.0, ..Config::default() };
+        let config = Config {
+            max_rotation: 1.0,
+            ..Config::default()
+        };
         let mut bad = good;
         bad.place.yaw = 1.5;
         let r = validate(plan(vec![bad]), &config).unwrap_err();
@@ -301,7 +414,10 @@ mod tests {
         bad.place = bad.pick;
         assert_eq!(rejected(plan(vec![bad])).reason, Reason::EmptyStep);
         let back = step(0, good.place, good.pick);
-        assert_eq!(rejected(plan(vec![good, back, good])).reason, Reason::DuplicateStep { of: 0 });
+        assert_eq!(
+            rejected(plan(vec![good, back, good])).reason,
+            Reason::DuplicateStep { of: 0 }
+        );
     }
 
     #[test]
@@ -310,14 +426,26 @@ mod tests {
         // Object 0 is at (0.5, 0) now, not at (0.4, 0.1).
         let again = step(0, pose(0.4, 0.1, 0.0), pose(0.6, 0.0, 0.0));
         let r = rejected(plan(vec![a, again]));
-        assert!(matches!(r.reason, Reason::NotWhereLeft { object: 0, .. }), "{r}");
+        assert!(
+            matches!(r.reason, Reason::NotWhereLeft { object: 0, .. }),
+            "{r}"
+        );
         // Object 1 placed where object 0 now lies.
         let onto = step(1, pose(0.3, -0.2, 0.0), pose(0.5, 0.0, 0.0));
         let r = rejected(plan(vec![a, onto]));
-        assert_eq!(r.reason, Reason::Occupied { field: "place".into(), by: 0 });
+        assert_eq!(
+            r.reason,
+            Reason::Occupied {
+                field: "place".into(),
+                by: 0
+            }
+        );
         // Picking a new object where another was put.
         let from = step(1, pose(0.5, 0.0, 0.0), pose(0.3, -0.2, 0.0));
-        assert!(matches!(rejected(plan(vec![a, from])).reason, Reason::Occupied { .. }));
+        assert!(matches!(
+            rejected(plan(vec![a, from])).reason,
+            Reason::Occupied { .. }
+        ));
     }
 
     #[test]

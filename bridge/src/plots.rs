@@ -27,7 +27,10 @@ pub fn series(trace: &[TraceSample], window: usize) -> Series {
     let mut d = Differentiator::default();
     d.reset(first.pose);
     let fraction = |v: &[f64; 4], t: f64, r: f64| {
-        [(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() / t, v[3].abs() / r]
+        [
+            (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() / t,
+            v[3].abs() / r,
+        ]
     };
     let max2 = |a: [f64; 2], b: [f64; 2]| [a[0].max(b[0]), a[1].max(b[1])];
     let (mut v, mut a, mut j) = ([0.0; 2], [0.0; 2], [0.0; 2]);
@@ -52,6 +55,9 @@ pub fn series(trace: &[TraceSample], window: usize) -> Series {
     s
 }
 
+/// Draws into a panel, given its value-to-pixel mapping.
+type PanelBody<'a> = dyn FnMut(&mut String, &dyn Fn(f64) -> f64) + 'a;
+
 const W: f64 = 900.0;
 const H: f64 = 150.0;
 const LEFT: f64 = 60.0;
@@ -68,49 +74,129 @@ pub fn svg(s: &Series, fraction: f64) -> String {
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"11\">"
     );
     // Position: x, y, z in metres, with suction shaded.
-    let (lo, hi) = s.position.iter().flat_map(|p| &p[..3]).fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    let (lo, hi) = s
+        .position
+        .iter()
+        .flat_map(|p| &p[..3])
+        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
     let (lo, hi) = if lo < hi { (lo, hi) } else { (0.0, 1.0) };
-    let mut panel = |k: usize, title: &str, lo: f64, hi: f64, body: &mut dyn FnMut(&mut String, &dyn Fn(f64) -> f64)| {
+    let mut panel = |k: usize, title: &str, lo: f64, hi: f64, body: &mut PanelBody| {
         let top = 10.0 + k as f64 * (H + 20.0);
         let y = move |v: f64| top + H - H * (v - lo) / (hi - lo);
-        let _ = write!(out, "<rect x=\"{LEFT}\" y=\"{top}\" width=\"{}\" height=\"{H}\" fill=\"none\" stroke=\"#999\"/>", W - LEFT - 10.0);
-        let _ = write!(out, "<text x=\"{}\" y=\"{}\">{title}</text>", LEFT + 5.0, top + 12.0);
-        let _ = write!(out, "<text x=\"2\" y=\"{}\">{hi:.2}</text><text x=\"2\" y=\"{}\">{lo:.2}</text>", top + 10.0, top + H);
+        let _ = write!(
+            out,
+            "<rect x=\"{LEFT}\" y=\"{top}\" width=\"{}\" height=\"{H}\" fill=\"none\" stroke=\"#999\"/>",
+            W - LEFT - 10.0
+        );
+        let _ = write!(
+            out,
+            "<text x=\"{}\" y=\"{}\">{title}</text>",
+            LEFT + 5.0,
+            top + 12.0
+        );
+        let _ = write!(
+            out,
+            "<text x=\"2\" y=\"{}\">{hi:.2}</text><text x=\"2\" y=\"{}\">{lo:.2}</text>",
+            top + 10.0,
+            top + H
+        );
         body(&mut out, &y);
     };
-    let line = |out: &mut String, points: &mut dyn Iterator<Item = (f64, f64)>, colour: &str, dash: &str| {
-        let _ = write!(out, "<polyline fill=\"none\" stroke=\"{colour}\" stroke-dasharray=\"{dash}\" points=\"");
+    let line = |out: &mut String,
+                points: &mut dyn Iterator<Item = (f64, f64)>,
+                colour: &str,
+                dash: &str| {
+        let _ = write!(
+            out,
+            "<polyline fill=\"none\" stroke=\"{colour}\" stroke-dasharray=\"{dash}\" points=\""
+        );
         for (px, py) in points {
             let _ = write!(out, "{px:.1},{py:.1} ");
         }
         out.push_str("\"/>");
     };
-    panel(0, "position (m): x blue, y green, z red; grey: suction on", lo, hi, &mut |out, y| {
-        let mut start = None;
-        for (i, &on) in s.suction.iter().enumerate() {
-            match (on, start) {
-                (true, None) => start = Some(s.t[i]),
-                (false, Some(t0)) => {
-                    let _ = write!(out, "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{H}\" fill=\"#ddd\"/>", x(t0), y(hi), x(s.t[i]) - x(t0));
-                    start = None;
+    panel(
+        0,
+        "position (m): x blue, y green, z red; grey: suction on",
+        lo,
+        hi,
+        &mut |out, y| {
+            let mut start = None;
+            for (i, &on) in s.suction.iter().enumerate() {
+                match (on, start) {
+                    (true, None) => start = Some(s.t[i]),
+                    (false, Some(t0)) => {
+                        let _ = write!(
+                            out,
+                            "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{H}\" fill=\"#ddd\"/>",
+                            x(t0),
+                            y(hi),
+                            x(s.t[i]) - x(t0)
+                        );
+                        start = None;
+                    }
+                    _ => {}
                 }
-                _ => {}
             }
-        }
-        for (axis, colour) in [(0, "#1f77b4"), (1, "#2ca02c"), (2, "#d62728")] {
-            line(out, &mut s.t.iter().zip(&s.position).map(|(&t, p)| (x(t), y(p[axis]))), colour, "");
-        }
-    });
-    for (k, (name, values)) in [("velocity", &s.velocity), ("acceleration", &s.acceleration), ("jerk", &s.jerk)].into_iter().enumerate() {
-        let title = format!("{name} / Panda limit: translation blue, rotation orange; red: limit; dashed: plan limit ({fraction})");
+            for (axis, colour) in [(0, "#1f77b4"), (1, "#2ca02c"), (2, "#d62728")] {
+                line(
+                    out,
+                    &mut s
+                        .t
+                        .iter()
+                        .zip(&s.position)
+                        .map(|(&t, p)| (x(t), y(p[axis]))),
+                    colour,
+                    "",
+                );
+            }
+        },
+    );
+    for (k, (name, values)) in [
+        ("velocity", &s.velocity),
+        ("acceleration", &s.acceleration),
+        ("jerk", &s.jerk),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let title = format!(
+            "{name} / Panda limit: translation blue, rotation orange; red: limit; dashed: plan limit ({fraction})"
+        );
         panel(k + 1, &title, 0.0, 1.1, &mut |out, y| {
-            line(out, &mut [(x(0.0), y(1.0)), (x(duration), y(1.0))].into_iter(), "#d00", "");
-            line(out, &mut [(x(0.0), y(fraction)), (x(duration), y(fraction))].into_iter(), "#888", "4 3");
-            line(out, &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[0]))), "#1f77b4", "");
-            line(out, &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[1]))), "#ff7f0e", "");
+            line(
+                out,
+                &mut [(x(0.0), y(1.0)), (x(duration), y(1.0))].into_iter(),
+                "#d00",
+                "",
+            );
+            line(
+                out,
+                &mut [(x(0.0), y(fraction)), (x(duration), y(fraction))].into_iter(),
+                "#888",
+                "4 3",
+            );
+            line(
+                out,
+                &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[0]))),
+                "#1f77b4",
+                "",
+            );
+            line(
+                out,
+                &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[1]))),
+                "#ff7f0e",
+                "",
+            );
         });
     }
-    let _ = write!(out, "<text x=\"{LEFT}\" y=\"{}\">0 s</text><text x=\"{}\" y=\"{}\">{duration:.2} s</text></svg>", height - 1.0, W - 60.0, height - 1.0);
+    let _ = write!(
+        out,
+        "<text x=\"{LEFT}\" y=\"{}\">0 s</text><text x=\"{}\" y=\"{}\">{duration:.2} s</text></svg>",
+        height - 1.0,
+        W - 60.0,
+        height - 1.0
+    );
     out
 }
 
@@ -122,14 +208,22 @@ mod tests {
     fn windows_keep_the_peaks() {
         // Constant velocity 0.17 m/s in x (a tenth of the limit), then a jump.
         let mut trace: Vec<TraceSample> = (0..100)
-            .map(|k| TraceSample { t: k as f64 * CYCLE, pose: [0.17 * k as f64 * CYCLE, 0.0, 0.0, 0.0], suction: k > 50 })
+            .map(|k| TraceSample {
+                t: k as f64 * CYCLE,
+                pose: [0.17 * k as f64 * CYCLE, 0.0, 0.0, 0.0],
+                suction: k > 50,
+            })
             .collect();
         trace[60].pose[0] += 0.0017;
         let s = series(&trace, 10);
         assert_eq!(s.t.len(), 10);
         assert!((s.velocity[2][0] - 0.1).abs() < 1e-9);
         // The jump at sample 60 and back shows in the windows ending at 60 and 70.
-        assert!(s.velocity[5][0] > 1.0 && s.velocity[6][0] > 0.8, "{:?}", s.velocity);
+        assert!(
+            s.velocity[5][0] > 1.0 && s.velocity[6][0] > 0.8,
+            "{:?}",
+            s.velocity
+        );
         let svg = svg(&s, 0.5);
         assert!(svg.starts_with("<svg") && svg.ends_with("</svg>"));
         assert_eq!(svg.matches("<polyline").count(), 3 + 3 * 4);

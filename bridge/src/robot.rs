@@ -1,7 +1,7 @@
 //! What the executor needs from an arm, whichever backend it is (the simulator or libfranka).
 
-use crate::stats::LoopStats;
 use crate::motion::MotionGenerator;
+use crate::stats::LoopStats;
 use serde::{Deserialize, Serialize};
 
 /// An error the robot reported; the motion stopped (the robot brakes by itself).

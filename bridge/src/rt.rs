@@ -13,7 +13,9 @@ pub fn prepare(priority: i32, cpu: Option<usize>) -> Vec<String> {
                 std::io::Error::last_os_error()
             ));
         }
-        let param = libc::sched_param { sched_priority: priority };
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
         if libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) != 0 {
             warnings.push(format!(
                 "no realtime priority (SCHED_FIFO {priority} not permitted): the loop may miss periods; allow it with `rtprio 99` for your group in /etc/security/limits.conf"

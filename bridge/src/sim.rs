@@ -3,14 +3,14 @@
 //! commanded pose, applies the checks the robot applies to every command and faults where
 //! the robot would, and simulates the suction cup and the objects on the table.
 
-use crate::limits::{self, Differentiator, Violation, PANDA};
-use crate::motion::{CycleInput, MotionGenerator, CYCLE};
+use crate::limits::{self, Differentiator, PANDA, Violation};
+use crate::motion::{CYCLE, CycleInput, MotionGenerator};
 use crate::plan::Plan;
 use crate::robot::{Arm, RobotError, TraceSample};
 use crate::stats::LoopStats;
 use serde::{Deserialize, Serialize};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// An object on the simulated table: its suction point (x, y, z of its top, yaw).
@@ -57,7 +57,11 @@ pub struct SuctionModel {
 
 impl Default for SuctionModel {
     fn default() -> SuctionModel {
-        SuctionModel { vacuum_delay: 0.05, grip_radius: 0.004, grip_height: 0.003 }
+        SuctionModel {
+            vacuum_delay: 0.05,
+            grip_radius: 0.004,
+            grip_height: 0.003,
+        }
     }
 }
 
@@ -137,7 +141,11 @@ impl SimPanda {
         for step in &plan.steps {
             if objects.iter().all(|o| o.id != step.object) {
                 let p = step.pick;
-                objects.push(SimObject { id: step.object, pose: [p.x, p.y, p.z, p.yaw], dropped: false });
+                objects.push(SimObject {
+                    id: step.object,
+                    pose: [p.x, p.y, p.z, p.yaw],
+                    dropped: false,
+                });
             }
         }
         objects
@@ -177,7 +185,12 @@ impl SimPanda {
     /// a motion must be the current pose; no command may exceed the Cartesian limits, by
     /// finite differences), then the arm, the cup and the objects move. An error leaves the
     /// robot in an error state until `recover`.
-    pub fn accept(&mut self, command: [f64; 4], suction: bool, periods: u32) -> Result<(), RobotError> {
+    pub fn accept(
+        &mut self,
+        command: [f64; 4],
+        suction: bool,
+        periods: u32,
+    ) -> Result<(), RobotError> {
         self.time += periods as u64;
         if self.first {
             if command != self.pose {
@@ -194,9 +207,18 @@ impl SimPanda {
         self.pose = command;
         self.update_suction(suction);
         if let Some(trace) = &mut self.trace {
-            trace.push(TraceSample { t: self.time as f64 * CYCLE, pose: self.pose, suction: self.suction });
+            trace.push(TraceSample {
+                t: self.time as f64 * CYCLE,
+                pose: self.pose,
+                suction: self.suction,
+            });
         }
-        if let Some(k) = self.faults.robot_errors.iter().position(|&c| c <= self.time) {
+        if let Some(k) = self
+            .faults
+            .robot_errors
+            .iter()
+            .position(|&c| c <= self.time)
+        {
             self.faults.robot_errors.remove(k);
             let error = RobotError::Reflex("cartesian_reflex: external force (injected)".into());
             return Err(self.fault(error));
@@ -255,8 +277,17 @@ impl SimPanda {
                 let o = self.objects[i].pose;
                 let (s, c) = (-tip[3]).sin_cos();
                 let (dx, dy) = (o[0] - tip[0], o[1] - tip[1]);
-                let relative = [c * dx - s * dy, s * dx + c * dy, o[2] - tip[2], o[3] - tip[3]];
-                self.held = Some(Held { object: i, relative, picked_at: [o[0], o[1]] });
+                let relative = [
+                    c * dx - s * dy,
+                    s * dx + c * dy,
+                    o[2] - tip[2],
+                    o[3] - tip[3],
+                ];
+                self.held = Some(Held {
+                    object: i,
+                    relative,
+                    picked_at: [o[0], o[1]],
+                });
             }
         }
         if let Some(held) = self.held
@@ -312,7 +343,9 @@ impl Arm for SimPanda {
             if self.pacing == Pacing::Live && periods > 0 {
                 let now = Instant::now();
                 let period = now.duration_since(last_wall).as_nanos() as i64;
-                self.stats.jitter.record((period - 1_000_000 * periods as i64).unsigned_abs());
+                self.stats
+                    .jitter
+                    .record((period - 1_000_000 * periods as i64).unsigned_abs());
                 last_wall = now;
             }
             self.accept(output.command, output.suction, periods)?;

@@ -16,7 +16,11 @@ pub struct Histogram {
 
 impl Default for Histogram {
     fn default() -> Histogram {
-        Histogram { bins: Box::new([0; BINS]), count: 0, max_ns: 0 }
+        Histogram {
+            bins: Box::new([0; BINS]),
+            count: 0,
+            max_ns: 0,
+        }
     }
 }
 
@@ -50,7 +54,11 @@ impl Histogram {
         for (i, &n) in self.bins.iter().enumerate() {
             seen += n as u64;
             if seen >= rank {
-                return if i == BINS - 1 { self.max_ns as f64 / 1e3 } else { (i + 1) as f64 };
+                return if i == BINS - 1 {
+                    self.max_ns as f64 / 1e3
+                } else {
+                    (i + 1) as f64
+                };
             }
         }
         self.max_ns as f64 / 1e3
@@ -112,7 +120,11 @@ impl std::fmt::Display for LoopSummary {
         )?;
         if self.jitter.count > 0 {
             let j = &self.jitter;
-            write!(f, "; period jitter p50 {:.0} us, p99 {:.0} us, max {:.1} us", j.p50_us, j.p99_us, j.max_us)?;
+            write!(
+                f,
+                "; period jitter p50 {:.0} us, p99 {:.0} us, max {:.1} us",
+                j.p50_us, j.p99_us, j.max_us
+            )?;
         }
         if self.extrapolated > 0 {
             write!(f, "; {} long periods extrapolated", self.extrapolated)?;

@@ -50,7 +50,11 @@ pub struct SuctionThread {
 
 impl SuctionThread {
     /// Drives `device`, checking vacuum every `poll` while suction is on.
-    pub fn spawn(mut device: Box<dyn SuctionDevice>, grip_timeout: Duration, poll: Duration) -> SuctionThread {
+    pub fn spawn(
+        mut device: Box<dyn SuctionDevice>,
+        grip_timeout: Duration,
+        poll: Duration,
+    ) -> SuctionThread {
         let link = Arc::new(SuctionLink::default());
         let shared = link.clone();
         let handle = std::thread::Builder::new()
@@ -58,12 +62,17 @@ impl SuctionThread {
             .spawn(move || {
                 let link = shared;
                 let mut on = false;
-                let report = |e: String| *link.error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                let report =
+                    |e: String| *link.error.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
                 while !link.shutdown.load(Ordering::Acquire) {
                     let want = link.want.load(Ordering::Acquire);
                     if want != on {
                         on = want;
-                        let held = if on { device.grip(grip_timeout) } else { device.release().map(|()| false) };
+                        let held = if on {
+                            device.grip(grip_timeout)
+                        } else {
+                            device.release().map(|()| false)
+                        };
                         match held {
                             Ok(h) => link.vacuum.store(h, Ordering::Release),
                             Err(e) => {
@@ -87,7 +96,10 @@ impl SuctionThread {
                 }
             })
             .expect("spawning the suction thread");
-        SuctionThread { link, handle: Some(handle) }
+        SuctionThread {
+            link,
+            handle: Some(handle),
+        }
     }
 }
 
@@ -145,7 +157,10 @@ impl SerialValve {
 
     /// A valve on an open port (tests use a pseudo-terminal).
     pub fn on_port(port: Box<dyn serialport::SerialPort>, protocol: ValveProtocol) -> SerialValve {
-        SerialValve { port: BufReader::new(port), protocol }
+        SerialValve {
+            port: BufReader::new(port),
+            protocol,
+        }
     }
 
     fn send(&mut self, line: &str) -> Result<(), String> {
@@ -196,7 +211,9 @@ pub struct FrankaVacuum {
 
 impl SuctionDevice for FrankaVacuum {
     fn grip(&mut self, timeout: Duration) -> Result<bool, String> {
-        self.gripper.grip(self.level, timeout.as_millis() as u32).map_err(|e| e.to_string())
+        self.gripper
+            .grip(self.level, timeout.as_millis() as u32)
+            .map_err(|e| e.to_string())
     }
 
     fn release(&mut self) -> Result<(), String> {
@@ -279,13 +296,21 @@ mod tests {
         }
         fn holding(&mut self) -> Result<bool, String> {
             self.0 = self.0.saturating_sub(1);
-            if self.0 == 0 { Err("sensor unplugged".into()) } else { Ok(true) }
+            if self.0 == 0 {
+                Err("sensor unplugged".into())
+            } else {
+                Ok(true)
+            }
         }
     }
 
     #[test]
     fn the_thread_relays_commands_and_vacuum_and_reports_errors() {
-        let thread = SuctionThread::spawn(Box::new(Leaky(20)), Duration::from_millis(10), Duration::from_millis(1));
+        let thread = SuctionThread::spawn(
+            Box::new(Leaky(20)),
+            Duration::from_millis(10),
+            Duration::from_millis(1),
+        );
         let link = thread.link.clone();
         assert!(!link.vacuum());
         link.set_suction(true);
@@ -299,7 +324,10 @@ mod tests {
         wait(&|| link.vacuum());
         // The sensor fails: vacuum is reported lost, with the reason.
         wait(&|| !link.vacuum());
-        assert_eq!(link.error.lock().unwrap().as_deref(), Some("sensor unplugged"));
+        assert_eq!(
+            link.error.lock().unwrap().as_deref(),
+            Some("sensor unplugged")
+        );
         drop(thread);
     }
 }

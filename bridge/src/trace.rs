@@ -43,7 +43,11 @@ pub fn parse(text: &str) -> Result<Vec<TraceSample>, String> {
             if f.len() != 8 {
                 return Err(format!("line {}: {} fields, expected 8", i + 2, f.len()));
             }
-            Ok(TraceSample { t: f[0], pose: [f[1], f[2], f[3], f[6]], suction: f[7] != 0.0 })
+            Ok(TraceSample {
+                t: f[0],
+                pose: [f[1], f[2], f[3], f[6]],
+                suction: f[7] != 0.0,
+            })
         })
         .collect()
 }

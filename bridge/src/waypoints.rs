@@ -79,12 +79,42 @@ pub fn step_waypoints(
         slow: false,
     };
     [
-        at([p.x, p.y, p.z + up, pick_yaw], down, Action::None, Phase::Approach),
-        at([p.x, p.y, p.z, pick_yaw], [0.0; 4], Action::SuctionOn, Phase::Pick),
-        at([p.x, p.y, p.z + up, pick_yaw], rise, Action::None, Phase::Lift),
-        at([q.x, q.y, q.z + up, place_yaw], down, Action::None, Phase::Transfer),
-        at([q.x, q.y, q.z, place_yaw], [0.0; 4], Action::SuctionOff, Phase::Place),
-        at([q.x, q.y, q.z + up, place_yaw], rise, Action::None, Phase::Retreat),
+        at(
+            [p.x, p.y, p.z + up, pick_yaw],
+            down,
+            Action::None,
+            Phase::Approach,
+        ),
+        at(
+            [p.x, p.y, p.z, pick_yaw],
+            [0.0; 4],
+            Action::SuctionOn,
+            Phase::Pick,
+        ),
+        at(
+            [p.x, p.y, p.z + up, pick_yaw],
+            rise,
+            Action::None,
+            Phase::Lift,
+        ),
+        at(
+            [q.x, q.y, q.z + up, place_yaw],
+            down,
+            Action::None,
+            Phase::Transfer,
+        ),
+        at(
+            [q.x, q.y, q.z, place_yaw],
+            [0.0; 4],
+            Action::SuctionOff,
+            Phase::Place,
+        ),
+        at(
+            [q.x, q.y, q.z + up, place_yaw],
+            rise,
+            Action::None,
+            Phase::Retreat,
+        ),
     ]
 }
 
@@ -144,23 +174,46 @@ pub fn home(config: &Config, step: u32) -> Waypoint {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::{validate, Plan, Pose, Step};
+    use crate::plan::{Plan, Pose, Step, validate};
 
     #[test]
     fn a_step_descends_grips_lifts_turns_and_releases() {
-        let config = Config { approach_height: 0.08, ..Config::default() };
+        let config = Config {
+            approach_height: 0.08,
+            ..Config::default()
+        };
         let step = Step {
             object: 3,
-            pick: Pose { x: 0.4, y: 0.1, z: 0.02, yaw: 0.2 },
-            place: Pose { x: 0.5, y: -0.1, z: 0.03, yaw: 1.2 },
+            pick: Pose {
+                x: 0.4,
+                y: 0.1,
+                z: 0.02,
+                yaw: 0.2,
+            },
+            place: Pose {
+                x: 0.5,
+                y: -0.1,
+                z: 0.03,
+                yaw: 1.2,
+            },
             intermediate: false,
         };
-        let plan = validate(Plan { objects: vec![], steps: vec![step] }, &config).unwrap();
+        let plan = validate(
+            Plan {
+                objects: vec![],
+                steps: vec![step],
+            },
+            &config,
+        )
+        .unwrap();
         let w = expand(&plan, &config);
         assert_eq!(w.len(), 7);
         let phases: Vec<Phase> = w.iter().map(|w| w.phase).collect();
         use Phase::*;
-        assert_eq!(phases, [Approach, Pick, Lift, Transfer, Place, Retreat, Home]);
+        assert_eq!(
+            phases,
+            [Approach, Pick, Lift, Transfer, Place, Retreat, Home]
+        );
         assert_eq!(w[1].target, [0.4, 0.1, 0.02, -0.5]);
         assert_eq!(w[1].action, Action::SuctionOn);
         assert!((w[0].target[2] - 0.10).abs() < 1e-12);

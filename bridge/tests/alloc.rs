@@ -52,11 +52,16 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         .unwrap();
     let plan = validate(plan, &config).unwrap();
     let waypoints = expand(&plan, &config);
-    let (mut generator, mut handles) = MotionGenerator::new(&config, waypoints.len(), 4 * waypoints.len());
+    let (mut generator, mut handles) =
+        MotionGenerator::new(&config, waypoints.len(), 4 * waypoints.len());
     for w in &waypoints {
         handles.waypoints.push(*w).unwrap();
     }
-    let mut input = CycleInput { measured: config.home, commanded: config.home, ..CycleInput::default() };
+    let mut input = CycleInput {
+        measured: config.home,
+        commanded: config.home,
+        ..CycleInput::default()
+    };
     let before = ALLOCATIONS.load(Ordering::Relaxed);
     let mut calls = 0u64;
     loop {
@@ -68,7 +73,7 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         input.commanded = out.command;
         input.vacuum = out.suction;
         // Every 997th period is lost: the generator extrapolates over two.
-        input.periods = if calls % 997 == 0 { 2 } else { 1 };
+        input.periods = if calls.is_multiple_of(997) { 2 } else { 1 };
         if heartbeat_stops_at.is_none_or(|at| calls < at) {
             input.heartbeat = calls / 10;
         }
@@ -78,7 +83,10 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         assert!(calls < 1_000_000);
     }
     while handles.events.pop().is_ok() {}
-    (generator.cycles(), ALLOCATIONS.load(Ordering::Relaxed) - before)
+    (
+        generator.cycles(),
+        ALLOCATIONS.load(Ordering::Relaxed) - before,
+    )
 }
 
 #[test]

@@ -26,17 +26,37 @@ fn sim_writes_a_trace_within_the_limits() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains(&format!("steps done {n}/{n}; violations 0", n = plan.steps.len())), "{stdout}");
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains(&format!(
+            "steps done {n}/{n}; violations 0",
+            n = plan.steps.len()
+        )),
+        "{stdout}"
+    );
 
     let text = std::fs::read_to_string(&trace_path).unwrap();
     // Full precision: at least 9 decimals on every coordinate.
     let row = text.lines().nth(1).unwrap();
-    assert!(row.split(',').skip(1).take(6).all(|v| v.split('.').nth(1).unwrap().len() >= 9), "{row}");
+    assert!(
+        row.split(',')
+            .skip(1)
+            .take(6)
+            .all(|v| v.split('.').nth(1).unwrap().len() >= 9),
+        "{row}"
+    );
     let samples = trace::parse(&text).unwrap();
     let dt = 0.001;
     for w in samples.windows(2) {
-        assert!((w[1].t - w[0].t - dt).abs() < 1e-9, "not 1 kHz at t = {}", w[0].t);
+        assert!(
+            (w[1].t - w[0].t - dt).abs() < 1e-9,
+            "not 1 kHz at t = {}",
+            w[0].t
+        );
     }
     let tol = 1.0 + 1e-3; // the CSV rounds to 1e-12 m: a third difference carries ~1e-2 m/s³
     let mut max_jerk: f64 = 0.0;
@@ -53,9 +73,22 @@ fn sim_writes_a_trace_within_the_limits() {
         let norm = |x: [f64; 4]| (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
         let t = PANDA.translation;
         let r = PANDA.rotation;
-        assert!(norm(v) <= t.velocity * tol && v[3].abs() <= r.velocity * tol, "velocity at {}", w[3].t);
-        assert!(norm(a) <= t.acceleration * tol && a[3].abs() <= r.acceleration * tol, "acceleration at {}", w[3].t);
-        assert!(norm(j) <= t.jerk * tol && j[3].abs() <= r.jerk * tol, "jerk {:?} at {}", j, w[3].t);
+        assert!(
+            norm(v) <= t.velocity * tol && v[3].abs() <= r.velocity * tol,
+            "velocity at {}",
+            w[3].t
+        );
+        assert!(
+            norm(a) <= t.acceleration * tol && a[3].abs() <= r.acceleration * tol,
+            "acceleration at {}",
+            w[3].t
+        );
+        assert!(
+            norm(j) <= t.jerk * tol && j[3].abs() <= r.jerk * tol,
+            "jerk {:?} at {}",
+            j,
+            w[3].t
+        );
         max_jerk = max_jerk.max(norm(j));
     }
     // The plan runs at half the limits: the jerk gets there, not beyond.
@@ -67,12 +100,22 @@ fn sim_writes_a_trace_within_the_limits() {
         if samples[k].suction != samples[k - 1].suction {
             switches += 1;
             let (before, at) = (samples[k - 1].pose, samples[k].pose);
-            assert!(before.iter().zip(at).all(|(a, b)| (a - b).abs() < 1e-12), "moving at {}", samples[k].t);
+            assert!(
+                before.iter().zip(at).all(|(a, b)| (a - b).abs() < 1e-12),
+                "moving at {}",
+                samples[k].t
+            );
             let near = plan.steps.iter().any(|s| {
                 let p = if samples[k].suction { s.pick } else { s.place };
-                (p.x - at[0]).abs() < 1e-9 && (p.y - at[1]).abs() < 1e-9 && (p.z - at[2]).abs() < 1e-9
+                (p.x - at[0]).abs() < 1e-9
+                    && (p.y - at[1]).abs() < 1e-9
+                    && (p.z - at[2]).abs() < 1e-9
             });
-            assert!(near, "suction switched away from a pick or place at {}", samples[k].t);
+            assert!(
+                near,
+                "suction switched away from a pick or place at {}",
+                samples[k].t
+            );
         }
     }
     assert_eq!(switches, 2 * plan.steps.len());
@@ -88,13 +131,81 @@ fn a_rejected_plan_exits_non_zero_and_says_why() {
                        "place": {"x": 1.4, "y": 0.0, "z": 0.02, "yaw": 0}}]}"#,
     )
     .unwrap();
-    let out = bridge().args(["sim", "--plan"]).arg(&path).output().unwrap();
+    let out = bridge()
+        .args(["sim", "--plan"])
+        .arg(&path)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("step 0") && stderr.contains("place.x"), "{stderr}");
+    assert!(
+        stderr.contains("step 0") && stderr.contains("place.x"),
+        "{stderr}"
+    );
 
     std::fs::write(&path, "{\"steps\": [").unwrap();
-    let out = bridge().args(["sim", "--plan"]).arg(&path).output().unwrap();
+    let out = bridge()
+        .args(["sim", "--plan"])
+        .arg(&path)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("line 1"));
+}
+
+#[test]
+fn ctrl_c_brakes_the_arm_to_rest_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan = random_plan(11, 3, &Config::default());
+    let plan_path = dir.path().join("plan.json");
+    std::fs::write(&plan_path, serde_json::to_vec(&plan).unwrap()).unwrap();
+    let trace_path = dir.path().join("trace.csv");
+    let child = bridge()
+        .args(["sim", "--live", "--plan"])
+        .arg(&plan_path)
+        .arg("--trace")
+        .arg(&trace_path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("stop requested by the operator"),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("violations 0"), "{stdout}");
+    let samples = trace::parse(&std::fs::read_to_string(&trace_path).unwrap()).unwrap();
+    let n = samples.len();
+    assert!(n > 1000 && n < 10_000, "{n} samples");
+    assert_eq!(
+        samples[n - 1].pose,
+        samples[n - 2].pose,
+        "still moving at the end"
+    );
+}
+
+#[test]
+fn franka_without_libfranka_says_what_to_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let plan_path = dir.path().join("plan.json");
+    std::fs::write(
+        &plan_path,
+        serde_json::to_vec(&random_plan(1, 2, &Config::default())).unwrap(),
+    )
+    .unwrap();
+    let out = bridge()
+        .args(["franka", "--address", "172.16.0.2", "--plan"])
+        .arg(&plan_path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--features libfranka"), "{stderr}");
 }

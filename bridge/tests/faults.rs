@@ -12,16 +12,35 @@ use dallebot_bridge::waypoints::Phase;
 fn plan() -> Plan {
     let step = |object, from: [f64; 2], to: [f64; 2]| Step {
         object,
-        pick: Pose { x: from[0], y: from[1], z: 0.03, yaw: 0.3 },
-        place: Pose { x: to[0], y: to[1], z: 0.03, yaw: -0.4 },
+        pick: Pose {
+            x: from[0],
+            y: from[1],
+            z: 0.03,
+            yaw: 0.3,
+        },
+        place: Pose {
+            x: to[0],
+            y: to[1],
+            z: 0.03,
+            yaw: -0.4,
+        },
         intermediate: false,
     };
     Plan {
         objects: vec![
-            dallebot_bridge::plan::ObjectInfo { id: 0, label: "mug".into() },
-            dallebot_bridge::plan::ObjectInfo { id: 1, label: "fork".into() },
+            dallebot_bridge::plan::ObjectInfo {
+                id: 0,
+                label: "mug".into(),
+            },
+            dallebot_bridge::plan::ObjectInfo {
+                id: 1,
+                label: "fork".into(),
+            },
         ],
-        steps: vec![step(0, [0.35, 0.25], [0.6, -0.25]), step(1, [0.5, 0.1], [0.4, -0.1])],
+        steps: vec![
+            step(0, [0.35, 0.25], [0.6, -0.25]),
+            step(1, [0.5, 0.1], [0.4, -0.1]),
+        ],
     }
 }
 
@@ -52,7 +71,11 @@ fn assert_stopped_at_rest(arm: &SimPanda) {
     assert!(arm.violations.is_empty(), "{:?}", arm.violations);
     let trace = arm.trace.as_ref().unwrap();
     let last = trace.len() - 1;
-    assert_eq!(trace[last].pose, trace[last - 1].pose, "still moving at the end");
+    assert_eq!(
+        trace[last].pose,
+        trace[last - 1].pose,
+        "still moving at the end"
+    );
 }
 
 fn stop_reason(outcome: &Outcome) -> (usize, StopReason) {
@@ -73,14 +96,29 @@ fn heartbeat_lost_mid_transfer_stops_within_the_limits() {
     assert_eq!(stop_reason(&outcome), (0, StopReason::HeartbeatLost));
     assert_eq!(outcome.steps_done, 0);
     assert_stopped_at_rest(&arm);
-    let braking = outcome.events.iter().find(|e| matches!(e.kind, EventKind::Braking { .. })).unwrap();
-    let stopped = outcome.events.iter().find(|e| matches!(e.kind, EventKind::Stopped { .. })).unwrap();
+    let braking = outcome
+        .events
+        .iter()
+        .find(|e| matches!(e.kind, EventKind::Braking { .. }))
+        .unwrap();
+    let stopped = outcome
+        .events
+        .iter()
+        .find(|e| matches!(e.kind, EventKind::Stopped { .. }))
+        .unwrap();
     // Detected within the timeout (and one beat), stopped within half a second.
     let timeout = (config.heartbeat_timeout * 1000.0) as u64;
-    assert!(braking.cycle > at && braking.cycle <= at + timeout + 10, "{} vs {at}", braking.cycle);
+    assert!(
+        braking.cycle > at && braking.cycle <= at + timeout + 10,
+        "{} vs {at}",
+        braking.cycle
+    );
     assert!(stopped.cycle - braking.cycle < 500);
     let message = outcome.abort.unwrap().to_string();
-    assert!(message.contains("step 0") && message.contains("heartbeat"), "{message}");
+    assert!(
+        message.contains("step 0") && message.contains("heartbeat"),
+        "{message}"
+    );
 }
 
 #[test]
@@ -93,13 +131,19 @@ fn vacuum_lost_mid_transfer_stops_and_names_the_part() {
     assert_eq!(stop_reason(&outcome), (0, StopReason::PartLost));
     assert_stopped_at_rest(&arm);
     let message = outcome.abort.unwrap().to_string();
-    assert!(message.contains("object 0, mug") && message.contains("vacuum"), "{message}");
+    assert!(
+        message.contains("object 0, mug") && message.contains("vacuum"),
+        "{message}"
+    );
     assert!(arm.objects[0].dropped);
     // The arm stopped soon after the drop: not far from where the part fell.
     let tip = arm.pose();
     let part = arm.objects[0].pose;
     assert!((tip[0] - part[0]).hypot(tip[1] - part[1]) < 0.1);
-    assert!(!arm.trace.as_ref().unwrap().last().unwrap().suction, "suction left on");
+    assert!(
+        !arm.trace.as_ref().unwrap().last().unwrap().suction,
+        "suction left on"
+    );
 }
 
 #[test]

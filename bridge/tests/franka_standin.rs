@@ -76,15 +76,31 @@ fn plan() -> Plan {
         objects: vec![],
         steps: vec![Step {
             object: 0,
-            pick: Pose { x: 0.40, y: 0.05, z: 0.02, yaw: 0.2 },
-            place: Pose { x: 0.45, y: -0.05, z: 0.02, yaw: 0.9 },
+            pick: Pose {
+                x: 0.40,
+                y: 0.05,
+                z: 0.02,
+                yaw: 0.2,
+            },
+            place: Pose {
+                x: 0.45,
+                y: -0.05,
+                z: 0.02,
+                yaw: 0.9,
+            },
             intermediate: false,
         }],
     }
 }
 
 fn config() -> Config {
-    Config { approach_height: 0.04, release_time: 0.05, home: [0.42, 0.0, 0.1, 0.0], tool_offset: OFFSET, ..Config::default() }
+    Config {
+        approach_height: 0.04,
+        release_time: 0.05,
+        home: [0.42, 0.0, 0.1, 0.0],
+        tool_offset: OFFSET,
+        ..Config::default()
+    }
 }
 
 /// Runs the plan through the stand-in; returns the outcome and the simulator.
@@ -96,12 +112,22 @@ fn run(robot_error_at: Option<u64>) -> (dallebot_bridge::execute::Outcome, SimPa
         sim.faults.robot_errors = vec![at];
     }
     let plant = Arc::new(SimPlant {
-        state: Mutex::new(PlantState { sim, suction: false, in_motion: false, next: 0, deadline: Instant::now() }),
+        state: Mutex::new(PlantState {
+            sim,
+            suction: false,
+            in_motion: false,
+            next: 0,
+            deadline: Instant::now(),
+        }),
     });
     let installed = standin::install(plant.clone());
     let robot = Robot::connect("standin", false).expect("the stand-in connects with a plant");
     let gripper = VacuumGripper::connect("standin").unwrap();
-    let suction = SuctionThread::spawn(Box::new(FrankaVacuum { gripper, level: 80 }), Duration::from_secs(1), Duration::from_millis(2));
+    let suction = SuctionThread::spawn(
+        Box::new(FrankaVacuum { gripper, level: 80 }),
+        Duration::from_secs(1),
+        Duration::from_millis(2),
+    );
     let mut arm = FrankaArm::new(robot, OFFSET, suction).unwrap();
     // The dataflow's heartbeat.
     let beating = Arc::new(AtomicBool::new(true));
@@ -117,7 +143,12 @@ fn run(robot_error_at: Option<u64>) -> (dallebot_bridge::execute::Outcome, SimPa
     heart.join().unwrap();
     drop(arm);
     drop(installed);
-    let state = Arc::try_unwrap(plant).ok().expect("the plant is no longer shared").state.into_inner().unwrap();
+    let state = Arc::try_unwrap(plant)
+        .ok()
+        .expect("the plant is no longer shared")
+        .state
+        .into_inner()
+        .unwrap();
     (outcome, state.sim)
 }
 
@@ -132,7 +163,9 @@ fn assert_placed(sim: &SimPanda) {
 #[test]
 fn the_shim_drives_the_simulated_panda_through_the_standin() {
     // Without a plant the stand-in says this build cannot reach a robot.
-    let e = Robot::connect("172.16.0.2", true).err().expect("no plant, no robot");
+    let e = Robot::connect("172.16.0.2", true)
+        .err()
+        .expect("no plant, no robot");
     assert_eq!(e.kind, ErrorKind::Network);
     assert!(e.message.contains("stand-in"), "{}", e.message);
 
@@ -148,6 +181,10 @@ fn the_shim_drives_the_simulated_panda_through_the_standin() {
     let (outcome, sim) = run(Some(900));
     assert!(outcome.ok(), "{:?}", outcome.abort);
     assert_eq!(outcome.recovered.len(), 1, "{:?}", outcome.recovered);
-    assert!(outcome.recovered[0].1.contains("reflex"), "{:?}", outcome.recovered);
+    assert!(
+        outcome.recovered[0].1.contains("reflex"),
+        "{:?}",
+        outcome.recovered
+    );
     assert_placed(&sim);
 }

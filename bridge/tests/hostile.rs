@@ -42,29 +42,45 @@ fn adversarial(i: u64, config: &Config) -> Message {
         2 => {
             // A number replaced by a token JSON does not have, or a number out of range.
             let text = String::from_utf8(json).unwrap();
-            let tokens = ["NaN", "Infinity", "-inf", "1e999", "\"0.4\"", "null", "[]", "{}"];
-            let at = text.match_indices("\"x\":").nth(rng.random_range(0..n)).unwrap().0 + 4;
+            let tokens = [
+                "NaN", "Infinity", "-inf", "1e999", "\"0.4\"", "null", "[]", "{}",
+            ];
+            let at = text
+                .match_indices("\"x\":")
+                .nth(rng.random_range(0..n))
+                .unwrap()
+                .0
+                + 4;
             let end = at + text[at..].find([',', '}']).unwrap();
             let token = tokens[rng.random_range(0..tokens.len())];
             Message::Bytes(format!("{}{}{}", &text[..at], token, &text[end..]).into_bytes())
         }
         3 => {
             let bad = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][rng.random_range(0..3)];
-            let pose = if rng.random_bool(0.5) { &mut plan.steps[k].pick } else { &mut plan.steps[k].place };
+            let pose = if rng.random_bool(0.5) {
+                &mut plan.steps[k].pick
+            } else {
+                &mut plan.steps[k].place
+            };
             *field(pose, rng.random_range(0..4)) = bad;
             Message::Plan(plan)
         }
         4 => {
             // Huge values anywhere but yaw (a huge yaw is a valid angle).
             let pose = &mut plan.steps[k].place;
-            *field(pose, rng.random_range(0..3)) = rng.random_range(1e3..1e300) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            *field(pose, rng.random_range(0..3)) =
+                rng.random_range(1e3..1e300) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
             Message::Plan(plan)
         }
         5 => {
             // Just outside the workspace box on one side.
             let w = config.workspace;
             let axis = rng.random_range(0..2);
-            let v = if rng.random_bool(0.5) { w.min[axis] - 0.001 } else { w.max[axis] + 0.001 };
+            let v = if rng.random_bool(0.5) {
+                w.min[axis] - 0.001
+            } else {
+                w.max[axis] + 0.001
+            };
             *field(&mut plan.steps[k].pick, axis) = v;
             Message::Plan(plan)
         }
@@ -76,7 +92,11 @@ fn adversarial(i: u64, config: &Config) -> Message {
             // Inside the box, beyond the reach: its far corners.
             let w = config.workspace;
             plan.steps[k].place.x = w.max[0] - 0.001;
-            plan.steps[k].place.y = if rng.random_bool(0.5) { w.max[1] } else { w.min[1] } * 0.999;
+            plan.steps[k].place.y = if rng.random_bool(0.5) {
+                w.max[1]
+            } else {
+                w.min[1]
+            } * 0.999;
             Message::Plan(plan)
         }
         8 => {
@@ -91,12 +111,22 @@ fn adversarial(i: u64, config: &Config) -> Message {
         10 => {
             // Contradictory: the object is picked again where it was before it moved.
             let again = plan.steps[k];
-            plan.steps.push(dallebot_bridge::plan::Step { place: Pose { x: 0.45, y: 0.0, ..again.place }, ..again });
+            plan.steps.push(dallebot_bridge::plan::Step {
+                place: Pose {
+                    x: 0.45,
+                    y: 0.0,
+                    ..again.place
+                },
+                ..again
+            });
             Message::Plan(plan)
         }
         _ => {
             let steps = vec![plan.steps[0]; plan::MAX_STEPS + 1 + rng.random_range(0..10)];
-            Message::Plan(Plan { objects: vec![], steps })
+            Message::Plan(Plan {
+                objects: vec![],
+                steps,
+            })
         }
     }
 }
@@ -115,10 +145,22 @@ fn ten_thousand_hostile_plans_are_each_rejected_and_move_nothing() {
         };
         assert!(!rejection.to_string().is_empty());
         let kind = format!("{:?}", rejection.reason);
-        *kinds.entry(kind.split([' ', '(']).next().unwrap().to_string()).or_default() += 1;
+        *kinds
+            .entry(kind.split([' ', '(']).next().unwrap().to_string())
+            .or_default() += 1;
     }
     // Every kind of refusal was exercised.
-    for kind in ["Unreadable", "TooManySteps", "NotFinite", "OutsideWorkspace", "BelowTable", "BeyondReach", "EmptyStep", "DuplicateStep", "NotWhereLeft"] {
+    for kind in [
+        "Unreadable",
+        "TooManySteps",
+        "NotFinite",
+        "OutsideWorkspace",
+        "BelowTable",
+        "BeyondReach",
+        "EmptyStep",
+        "DuplicateStep",
+        "NotWhereLeft",
+    ] {
         assert!(kinds.contains_key(kind), "{kind} never seen: {kinds:?}");
     }
 }
@@ -129,7 +171,10 @@ fn run(i: u64, p: Plan, config: &Config) -> Rejection {
     arm.record_trace();
     let outcome = execute(p, config, &mut arm);
     assert_eq!(arm.pose(), config.home, "message {i} moved the arm");
-    assert!(arm.trace.as_ref().unwrap().is_empty(), "message {i} commanded the arm");
+    assert!(
+        arm.trace.as_ref().unwrap().is_empty(),
+        "message {i} commanded the arm"
+    );
     assert!(arm.violations.is_empty());
     match outcome.abort {
         Some(Abort::Rejected(r)) => r,

@@ -2,7 +2,7 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
-use dallebot_bridge::plan::{wrap, Plan};
+use dallebot_bridge::plan::{Plan, wrap};
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::sim::SimPanda;
 
@@ -24,13 +24,22 @@ fn run(seed: u64, config: &Config) {
     let mut arm = SimPanda::new(config.home, SimPanda::objects_of(&plan));
     let outcome = execute(plan.clone(), config, &mut arm);
     assert!(outcome.ok(), "seed {seed}: {:?}", outcome.abort);
-    assert!(arm.violations.is_empty(), "seed {seed}: {:?}", arm.violations);
+    assert!(
+        arm.violations.is_empty(),
+        "seed {seed}: {:?}",
+        arm.violations
+    );
     assert_eq!(outcome.steps_done, plan.steps.len(), "seed {seed}");
     for (id, goal) in expected(&plan) {
         let o = arm.objects.iter().find(|o| o.id == id).unwrap();
-        let d = (o.pose[0] - goal[0]).hypot(o.pose[1] - goal[1]).hypot(o.pose[2] - goal[2]);
+        let d = (o.pose[0] - goal[0])
+            .hypot(o.pose[1] - goal[1])
+            .hypot(o.pose[2] - goal[2]);
         let turn = wrap(o.pose[3] - goal[3]).abs();
-        assert!(d <= 1e-3 && turn <= 0.5f64.to_radians(), "seed {seed}: object {id} off by {d} m, {turn} rad");
+        assert!(
+            d <= 1e-3 && turn <= 0.5f64.to_radians(),
+            "seed {seed}: object {id} off by {d} m, {turn} rad"
+        );
     }
 }
 

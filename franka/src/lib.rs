@@ -7,7 +7,12 @@
 use std::ffi::{CString, c_char, c_int, c_void};
 use std::ptr::NonNull;
 
-#[allow(non_camel_case_types, non_upper_case_globals, non_snake_case, dead_code)]
+#[allow(
+    non_camel_case_types,
+    non_upper_case_globals,
+    non_snake_case,
+    dead_code
+)]
 mod sys {
     include!(concat!(env!("OUT_DIR"), "/bindings.rs"));
 }
@@ -47,7 +52,10 @@ fn check(code: c_int, error: &sys::dbt_franka_error) -> Result<(), Error> {
     };
     // SAFETY: the shim always NUL-terminates the message.
     let message = unsafe { std::ffi::CStr::from_ptr(error.message.as_ptr()) };
-    Err(Error { kind, message: message.to_string_lossy().into_owned() })
+    Err(Error {
+        kind,
+        message: message.to_string_lossy().into_owned(),
+    })
 }
 
 fn address(address: &str) -> Result<CString, Error> {
@@ -70,7 +78,11 @@ pub struct State {
 
 impl From<&sys::dbt_franka_state> for State {
     fn from(s: &sys::dbt_franka_state) -> State {
-        State { o_t_ee: s.O_T_EE, o_t_ee_c: s.O_T_EE_c, time: s.time_s }
+        State {
+            o_t_ee: s.O_T_EE,
+            o_t_ee_c: s.O_T_EE_c,
+            time: s.time_s,
+        }
     }
 }
 
@@ -97,7 +109,9 @@ impl Robot {
         let address = address(franka_address)?;
         let mut error = sys::dbt_franka_error::default();
         // SAFETY: valid C string and error out-pointer for the call's duration.
-        let robot = unsafe { sys::dbt_franka_robot_connect(address.as_ptr(), enforce_realtime.into(), &mut error) };
+        let robot = unsafe {
+            sys::dbt_franka_robot_connect(address.as_ptr(), enforce_realtime.into(), &mut error)
+        };
         match NonNull::new(robot) {
             Some(r) => Ok(Robot(r)),
             None => Err(check(error.code, &error).err().unwrap_or(Error {
@@ -111,7 +125,8 @@ impl Robot {
         let mut state = sys::dbt_franka_state::default();
         let mut error = sys::dbt_franka_error::default();
         // SAFETY: self.0 is a live robot; out-pointers are valid.
-        let code = unsafe { sys::dbt_franka_robot_read_once(self.0.as_ptr(), &mut state, &mut error) };
+        let code =
+            unsafe { sys::dbt_franka_robot_read_once(self.0.as_ptr(), &mut state, &mut error) };
         check(code, &error)?;
         Ok(State::from(&state))
     }
@@ -128,7 +143,12 @@ impl Robot {
         let context = &mut callback as *mut F as *mut c_void;
         // SAFETY: the trampoline's context is `callback`, alive until control returns.
         let code = unsafe {
-            sys::dbt_franka_robot_control_cartesian(self.0.as_ptr(), Some(trampoline::<F>), context, &mut error)
+            sys::dbt_franka_robot_control_cartesian(
+                self.0.as_ptr(),
+                Some(trampoline::<F>),
+                context,
+                &mut error,
+            )
         };
         check(code, &error)
     }
@@ -136,7 +156,8 @@ impl Robot {
     pub fn automatic_error_recovery(&mut self) -> Result<(), Error> {
         let mut error = sys::dbt_franka_error::default();
         // SAFETY: self.0 is a live robot.
-        let code = unsafe { sys::dbt_franka_robot_automatic_error_recovery(self.0.as_ptr(), &mut error) };
+        let code =
+            unsafe { sys::dbt_franka_robot_automatic_error_recovery(self.0.as_ptr(), &mut error) };
         check(code, &error)
     }
 }
@@ -162,8 +183,13 @@ where
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         // SAFETY: the shim passes the context given to control, a valid state and a
         // 16-element command buffer.
-        let (callback, state, command) =
-            unsafe { (&mut *(context as *mut F), &*state, &mut *(command as *mut [f64; 16])) };
+        let (callback, state, command) = unsafe {
+            (
+                &mut *(context as *mut F),
+                &*state,
+                &mut *(command as *mut [f64; 16]),
+            )
+        };
         callback(&State::from(state), period_s, command)
     }));
     match run {
@@ -208,7 +234,9 @@ impl VacuumGripper {
         let mut held: c_int = 0;
         let mut error = sys::dbt_franka_error::default();
         // SAFETY: live gripper, valid out-pointers.
-        let code = unsafe { sys::dbt_franka_vacuum_grip(self.0.as_ptr(), level, timeout_ms, &mut held, &mut error) };
+        let code = unsafe {
+            sys::dbt_franka_vacuum_grip(self.0.as_ptr(), level, timeout_ms, &mut held, &mut error)
+        };
         check(code, &error)?;
         Ok(held != 0)
     }
@@ -216,7 +244,8 @@ impl VacuumGripper {
     pub fn drop_off(&mut self, timeout_ms: u32) -> Result<(), Error> {
         let mut error = sys::dbt_franka_error::default();
         // SAFETY: live gripper.
-        let code = unsafe { sys::dbt_franka_vacuum_drop_off(self.0.as_ptr(), timeout_ms, &mut error) };
+        let code =
+            unsafe { sys::dbt_franka_vacuum_drop_off(self.0.as_ptr(), timeout_ms, &mut error) };
         check(code, &error)
     }
 

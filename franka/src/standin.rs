@@ -47,7 +47,10 @@ pub fn install(plant: Arc<dyn Plant>) -> Installed {
     };
     // SAFETY: the table is copied; the context lives in the guard until uninstalled.
     unsafe { sys::dbt_standin_install(&table) };
-    Installed { _context: context, _slot: slot }
+    Installed {
+        _context: context,
+        _slot: slot,
+    }
 }
 
 fn plant<'a>(context: *mut c_void) -> &'a dyn Plant {

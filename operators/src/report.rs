@@ -121,7 +121,9 @@ pub fn executed_layout(p: &Parts) -> Layout {
         let Some(planned) = p.plan.steps.iter().rev().find(|s| s.object == object.id) else {
             continue;
         };
-        let Some(goal) = layout.goal.get_mut(object.id) else { continue };
+        let Some(goal) = layout.goal.get_mut(object.id) else {
+            continue;
+        };
         let (u, v) = (goal.x, goal.y);
         let (Ok(o), Ok(du), Ok(dv)) = (
             p.projected.projector.to_base(u, v),
@@ -136,7 +138,10 @@ pub fn executed_layout(p: &Parts) -> Layout {
         if det.abs() < 1e-15 {
             continue;
         }
-        let (ex, ey) = (object.pose[0] - planned.place.x, object.pose[1] - planned.place.y);
+        let (ex, ey) = (
+            object.pose[0] - planned.place.x,
+            object.pose[1] - planned.place.y,
+        );
         goal.x += (d * ex - b * ey) / det;
         goal.y += (-c * ex + a * ey) / det;
         goal.angle += object.pose[3] - planned.place.yaw;
@@ -188,7 +193,12 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
                 s,
                 "<tr><td>{} {}</td><td>{:.3}, {:.3}</td><td>{:.3}, {:.3}</td><td>{off:.2}</td><td>{turn:.2}</td></tr>",
                 object.id,
-                escape(&p.described.objects.get(object.id).map_or("", |o| o.noun.as_str())),
+                escape(
+                    &p.described
+                        .objects
+                        .get(object.id)
+                        .map_or("", |o| o.noun.as_str())
+                ),
                 q.x,
                 q.y,
                 object.pose[0],

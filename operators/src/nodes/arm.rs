@@ -12,12 +12,20 @@ struct ArmNode {
 
 /// The pipeline's plan in the bridge's terms.
 pub fn bridge_plan(plan: &Plan) -> bridge_plan::Plan {
-    let pose = |p: &Pose3| bridge_plan::Pose { x: p.x, y: p.y, z: p.z, yaw: p.yaw };
+    let pose = |p: &Pose3| bridge_plan::Pose {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+        yaw: p.yaw,
+    };
     bridge_plan::Plan {
         objects: plan
             .objects
             .iter()
-            .map(|o| bridge_plan::ObjectInfo { id: o.id, label: o.label.clone() })
+            .map(|o| bridge_plan::ObjectInfo {
+                id: o.id,
+                label: o.label.clone(),
+            })
             .collect(),
         steps: plan
             .steps
