@@ -46,6 +46,8 @@ pub struct Config {
     pub home: [f64; 4],
     /// The motion counts as settled when the measured pose is this close to the target, m.
     pub settle_tolerance: f64,
+    /// How long to wait for the arm to settle on the final target before giving up, seconds.
+    pub settle_timeout: f64,
 }
 
 impl Default for Config {
@@ -70,6 +72,7 @@ impl Default for Config {
             heartbeat_timeout: 0.25,
             home: [0.35, 0.0, 0.35, 0.0],
             settle_tolerance: 1e-4,
+            settle_timeout: 1.0,
         }
     }
 }
@@ -118,6 +121,7 @@ impl Config {
             ("vacuum_timeout", self.vacuum_timeout),
             ("release_time", self.release_time),
             ("settle_tolerance", self.settle_tolerance),
+            ("settle_timeout", self.settle_timeout),
             ("reach", self.reach),
         ] {
             if !(v.is_finite() && v > 0.0) {
@@ -134,6 +138,18 @@ impl Config {
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return err(field, v, "zero or a positive number");
+            }
+        }
+        // Timeouts shorter than a control cycle cannot be kept.
+        for (field, v) in [
+            ("vacuum_timeout", self.vacuum_timeout),
+            ("release_time", self.release_time),
+            ("settle_timeout", self.settle_timeout),
+            ("vacuum_debounce", self.vacuum_debounce),
+            ("heartbeat_timeout", self.heartbeat_timeout),
+        ] {
+            if v > 0.0 && v < 0.001 {
+                return err(field, v, "0 or at least 0.001 s (one control cycle)");
             }
         }
         // The arm must be able to stop from the pass speed within the approach height.
@@ -178,6 +194,11 @@ mod tests {
             ..Config::default()
         };
         assert_eq!(bad.check().unwrap_err().field, "pass_speed");
+        let bad = Config {
+            heartbeat_timeout: 0.0004,
+            ..Config::default()
+        };
+        assert_eq!(bad.check().unwrap_err().field, "heartbeat_timeout");
         let json = r#"{"approach_height": 0.05, "tool_ofset": 0.1}"#;
         let e = serde_json::from_str::<Config>(json)
             .unwrap_err()

@@ -8,7 +8,7 @@ use crate::motion::{CYCLE, Event, EventKind, MotionGenerator, StopReason};
 use crate::plan::{self, Plan, Rejection};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;
-use crate::waypoints::{self, Waypoint};
+use crate::waypoints::{self, Phase, Waypoint};
 use serde::{Deserialize, Serialize};
 
 /// Why a plan did not run to its end.
@@ -60,7 +60,7 @@ impl std::fmt::Display for Abort {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Outcome {
     pub steps: usize,
-    /// Steps whose part was placed.
+    /// Steps whose part reached its place.
     pub steps_done: usize,
     pub abort: Option<Abort>,
     /// Robot errors recovered from, with the step each interrupted.
@@ -141,9 +141,9 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
                     break;
                 }
                 outcome.recovered.push((step, error.to_string()));
-                generator.restart();
+                let released = progress.placed_step == Some(step);
+                generator.restart(released);
                 let held = generator.holding();
-                let released = progress.released_step == Some(step);
                 let rest = waypoints::resume(&valid, config, step, arm.pose(), held, released);
                 push_all(&mut handles.waypoints, &rest);
             }
@@ -175,7 +175,9 @@ fn merge(into: &mut crate::stats::LoopStats, from: &crate::stats::LoopStats) {
 struct Progress {
     step: usize,
     done: usize,
-    released_step: Option<usize>,
+    /// The last step whose part reached its place (suction goes off there): a retry must
+    /// not pick it again.
+    placed_step: Option<usize>,
     stopped: Option<StopReason>,
 }
 
@@ -183,9 +185,11 @@ impl Progress {
     fn apply(&mut self, event: &Event) {
         self.step = event.step as usize;
         match event.kind {
-            EventKind::Released => {
+            EventKind::Reached {
+                phase: Phase::Place,
+            } => {
                 self.done += 1;
-                self.released_step = Some(self.step);
+                self.placed_step = Some(self.step);
             }
             EventKind::Stopped { reason } => self.stopped = Some(reason),
             _ => {}

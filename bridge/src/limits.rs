@@ -123,7 +123,7 @@ impl Differentiator {
     pub fn reset(&mut self, pose: [f64; 4]) {
         // At rest: the history is the same pose repeated.
         self.poses = [pose; 4];
-        self.periods = [0.001; 3];
+        self.periods = [crate::motion::CYCLE; 3];
         self.valid = 4;
     }
 

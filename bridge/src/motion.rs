@@ -60,6 +60,8 @@ pub enum StopReason {
     Generator(i32),
     /// A command the robot would refuse was about to go out.
     Guard,
+    /// The measured pose did not reach the final target within `settle_timeout`.
+    NotSettled,
 }
 
 impl std::fmt::Display for StopReason {
@@ -78,6 +80,10 @@ impl std::fmt::Display for StopReason {
             StopReason::Guard => {
                 write!(f, "the continuity guard caught a command beyond the limits")
             }
+            StopReason::NotSettled => write!(
+                f,
+                "the arm did not settle on the final target (setting `settle_timeout`)"
+            ),
         }
     }
 }
@@ -135,6 +141,7 @@ enum Mode {
     Settling {
         target: [f64; 4],
         stopped: Option<StopReason>,
+        deadline: u64,
     },
     Done,
 }
@@ -146,6 +153,7 @@ struct Timing {
     vacuum_debounce: u64,
     release: u64,
     heartbeat_timeout: u64,
+    settle_timeout: u64,
     settle_tolerance: f64,
 }
 
@@ -183,7 +191,8 @@ impl MotionGenerator {
         let (wp_tx, wp_rx) = rtrb::RingBuffer::new(waypoints.max(1));
         let (ev_tx, ev_rx) = rtrb::RingBuffer::new(events.max(1));
         let normal = config.limits();
-        let cycles = |s: f64| (s / CYCLE).round() as u64;
+        // Rounded up: a timeout never shrinks to nothing.
+        let cycles = |s: f64| (s / CYCLE).ceil() as u64;
         let generator = MotionGenerator {
             otg: Otg::new(CYCLE, &normal.per_axis()),
             normal,
@@ -194,6 +203,7 @@ impl MotionGenerator {
                 vacuum_debounce: cycles(config.vacuum_debounce),
                 release: cycles(config.release_time),
                 heartbeat_timeout: cycles(config.heartbeat_timeout),
+                settle_timeout: cycles(config.settle_timeout),
                 settle_tolerance: config.settle_tolerance,
             },
             waypoints: wp_rx,
@@ -218,11 +228,16 @@ impl MotionGenerator {
         )
     }
 
-    /// Makes the generator start a new motion from the measured pose at the next call, and
-    /// drops the waypoints still queued (after a robot error, before a retry). Suction and
-    /// whether a part is held carry over. Not for the realtime loop.
-    pub fn restart(&mut self) {
+    /// Makes the generator start a new motion from the commanded pose at the next call,
+    /// and drops the waypoints still queued (after a robot error, before a retry). Suction
+    /// and whether a part is held carry over, unless `released` says this step's part is
+    /// already at its place (the error came as suction went off). Not for the realtime loop.
+    pub fn restart(&mut self, released: bool) {
         while self.waypoints.pop().is_ok() {}
+        if released {
+            self.suction = false;
+            self.holding = false;
+        }
         self.mode = Mode::Start;
     }
 
@@ -259,17 +274,28 @@ impl MotionGenerator {
                 finished: false,
             };
         }
+        let before = self.state;
         let periods = input.periods.clamp(1, MAX_CATCH_UP);
         for _ in 0..periods {
             self.cycle += 1;
             self.advance(input);
         }
         self.watch(input);
-        let derivatives = self.guard.push(self.state.position, periods as f64 * CYCLE);
-        if let Err(violation) = limits::check(&derivatives, &PANDA) {
+        let period = periods as f64 * CYCLE;
+        let mut guard = self.guard;
+        if let Err(violation) = limits::check(&guard.push(self.state.position, period), &PANDA) {
+            // Never send it: brake from the last command sent instead (within the limits
+            // by construction), or hold it if already stopping.
             self.emit(EventKind::Guard { violation });
-            self.brake(StopReason::Guard);
+            self.state = before;
+            if !self.stopping() {
+                self.brake(StopReason::Guard);
+                let _ = self.update();
+            }
+            guard = self.guard;
+            guard.push(self.state.position, period);
         }
+        self.guard = guard;
         CycleOutput {
             command: self.state.position,
             suction: self.suction,
@@ -293,6 +319,7 @@ impl MotionGenerator {
                     self.next_waypoint();
                 } else if self.cycle >= deadline {
                     // At rest already: the stop is immediate.
+                    self.suction = false;
                     self.emit(EventKind::Stopped {
                         reason: StopReason::NoVacuum,
                     });
@@ -313,23 +340,28 @@ impl MotionGenerator {
                     self.state.velocity = [0.0; 4];
                     self.state.acceleration = [0.0; 4];
                     let target = self.state.position;
-                    self.mode = Mode::Settling {
-                        target,
-                        stopped: Some(reason),
-                    };
+                    self.settle(target, Some(reason));
                 }
             },
-            Mode::Settling { target, stopped } => {
+            Mode::Settling {
+                target,
+                stopped,
+                deadline,
+            } => {
                 let error = (0..4)
                     .map(|i| (input.measured[i] - target[i]).abs())
                     .fold(0.0, f64::max);
-                // The measured pose is the previous command: the arm has been on the target
-                // for a cycle, so the motion ends at rest.
+                // The measured pose lags the command by at least a cycle: once it is on the
+                // target, the arm has been commanded there for a cycle and ends at rest.
                 if error <= self.timing.settle_tolerance {
                     self.emit(match stopped {
                         Some(reason) => EventKind::Stopped { reason },
                         None => EventKind::Settled,
                     });
+                    self.mode = Mode::Done;
+                } else if self.cycle >= deadline {
+                    let reason = stopped.unwrap_or(StopReason::NotSettled);
+                    self.emit(EventKind::Stopped { reason });
                     self.mode = Mode::Done;
                 }
             }
@@ -337,9 +369,9 @@ impl MotionGenerator {
         }
     }
 
-    /// The watchdog, the operator stop and the vacuum check, once per call.
-    fn watch(&mut self, input: &CycleInput) {
-        if matches!(
+    /// Braking, stopped or done: nothing more to watch.
+    fn stopping(&self) -> bool {
+        matches!(
             self.mode,
             Mode::Done
                 | Mode::Braking(_)
@@ -347,7 +379,22 @@ impl MotionGenerator {
                     stopped: Some(_),
                     ..
                 }
-        ) {
+        )
+    }
+
+    /// Holds `target` until the arm is on it, or `settle_timeout` passed.
+    fn settle(&mut self, target: [f64; 4], stopped: Option<StopReason>) {
+        let deadline = self.cycle + self.timing.settle_timeout;
+        self.mode = Mode::Settling {
+            target,
+            stopped,
+            deadline,
+        };
+    }
+
+    /// The watchdog, the operator stop and the vacuum check, once per call.
+    fn watch(&mut self, input: &CycleInput) {
+        if self.stopping() {
             return;
         }
         if input.stop {
@@ -399,10 +446,7 @@ impl MotionGenerator {
             Action::None if waypoint.last => {
                 // Ruckig ends on the target up to rounding; hold exactly it.
                 self.state.position = waypoint.target;
-                self.mode = Mode::Settling {
-                    target: waypoint.target,
-                    stopped: None,
-                }
+                self.settle(waypoint.target, None);
             }
             Action::None => self.next_waypoint(),
         }

@@ -82,6 +82,10 @@ pub enum Reason {
         rotation: f64,
         limit: f64,
     },
+    YawOutOfRange {
+        field: String,
+        yaw: f64,
+    },
     /// Pick and place are the same pose: the step would move nothing.
     EmptyStep,
     DuplicateStep {
@@ -144,6 +148,9 @@ impl fmt::Display for Rejection {
                 rotation.to_degrees(),
                 limit.to_degrees()
             ),
+            Reason::YawOutOfRange { field, yaw } => {
+                write!(f, "{field} = {yaw} rad is more than two turns from 0")
+            }
             Reason::EmptyStep => write!(f, "pick and place are the same pose: nothing to move"),
             Reason::DuplicateStep { of } => write!(f, "the same step as step {of}"),
             Reason::NotWhereLeft { object, distance } => write!(
@@ -160,6 +167,9 @@ impl fmt::Display for Rejection {
         }
     }
 }
+
+/// The largest |yaw| a pose may have, radians (two turns either way).
+pub const MAX_YAW: f64 = 4.0 * PI;
 
 /// The most steps one plan may have (a table holds a few dozen objects).
 pub const MAX_STEPS: usize = 1000;
@@ -213,7 +223,8 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
             check_pose(name, pose, config).map_err(reject)?;
         }
         let rotation = wrap(step.place.yaw - step.pick.yaw);
-        if rotation.abs() > config.max_rotation {
+        // Written so that a NaN (never expected after the checks above) is refused too.
+        if !(rotation.abs() <= config.max_rotation) {
             return Err(reject(Reason::RotationTooLarge {
                 rotation,
                 limit: config.max_rotation,
@@ -224,7 +235,9 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
         if distance(pick, place) < SAME_PLACE && rotation.abs() < SAME_PLACE {
             return Err(reject(Reason::EmptyStep));
         }
-        if let Some(of) = plan.steps[..i].iter().position(|s| s == step) {
+        let same =
+            |s: &&Step| s.object == step.object && s.pick == step.pick && s.place == step.place;
+        if let Some(of) = plan.steps[..i].iter().position(|s| same(&s)) {
             return Err(reject(Reason::DuplicateStep { of }));
         }
         match at.iter().position(|(o, _)| *o == step.object) {
@@ -275,6 +288,13 @@ fn check_pose(name: &str, pose: &Pose, config: &Config) -> Result<(), Reason> {
                 field: format!("{name}.{axis}"),
             });
         }
+    }
+    // A yaw of many turns is no angle a plan means (and its differences overflow).
+    if pose.yaw.abs() > MAX_YAW {
+        return Err(Reason::YawOutOfRange {
+            field: format!("{name}.yaw"),
+            yaw: pose.yaw,
+        });
     }
     if pose.z < config.table_z {
         return Err(Reason::BelowTable {

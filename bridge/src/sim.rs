@@ -107,7 +107,8 @@ struct Held {
     object: usize,
     /// The object's suction point in the tip frame (x, y, z, yaw).
     relative: [f64; 4],
-    picked_at: [f64; 2],
+    /// Where its suction point was when picked (x, y, z).
+    picked_at: [f64; 3],
 }
 
 impl SimPanda {
@@ -247,17 +248,23 @@ impl SimPanda {
     }
 
     /// The cup and the objects after a command.
+    /// The object the cup at `tip` would seal on: its suction point close enough in plane
+    /// and in height.
+    fn grippable(&self, tip: [f64; 4]) -> Option<usize> {
+        let model = self.suction_model;
+        self.objects.iter().position(|o| {
+            !o.dropped
+                && (o.pose[0] - tip[0]).hypot(o.pose[1] - tip[1]) <= model.grip_radius
+                && (o.pose[2] - tip[2]).abs() <= model.grip_height
+                && self.faults.no_vacuum != Some(o.id)
+        })
+    }
+
     fn update_suction(&mut self, on: bool) {
         let tip = self.pose;
-        if on && !self.suction {
-            let model = self.suction_model;
-            let near = self.objects.iter().position(|o| {
-                !o.dropped
-                    && (o.pose[0] - tip[0]).hypot(o.pose[1] - tip[1]) <= model.grip_radius
-                    && (o.pose[2] - tip[2]).abs() <= model.grip_height
-                    && self.faults.no_vacuum != Some(o.id)
-            });
-            self.vacuum_at = near.map(|_| self.time + (model.vacuum_delay / CYCLE).round() as u64);
+        if on && !self.suction && self.grippable(tip).is_some() {
+            let delay = (self.suction_model.vacuum_delay / CYCLE).round() as u64;
+            self.vacuum_at = Some(self.time + delay);
         }
         if !on {
             self.vacuum_at = None;
@@ -270,10 +277,8 @@ impl SimPanda {
             && self.held.is_none()
         {
             self.vacuum_at = None;
-            let model = self.suction_model;
-            if let Some(i) = self.objects.iter().position(|o| {
-                (o.pose[0] - tip[0]).hypot(o.pose[1] - tip[1]) <= model.grip_radius && !o.dropped
-            }) {
+            // The seal forms only if the cup is still on the part.
+            if let Some(i) = self.grippable(tip) {
                 let o = self.objects[i].pose;
                 let (s, c) = (-tip[3]).sin_cos();
                 let (dx, dy) = (o[0] - tip[0], o[1] - tip[1]);
@@ -286,7 +291,7 @@ impl SimPanda {
                 self.held = Some(Held {
                     object: i,
                     relative,
-                    picked_at: [o[0], o[1]],
+                    picked_at: [o[0], o[1], o[2]],
                 });
             }
         }
@@ -302,11 +307,14 @@ impl SimPanda {
                 tip[2] + r[2],
                 tip[3] + r[3],
             ];
+            let carried =
+                (object.pose[0] - held.picked_at[0]).hypot(object.pose[1] - held.picked_at[1]);
             if let Some((id, distance)) = self.faults.lose_part
                 && id == object.id
-                && (object.pose[0] - held.picked_at[0]).hypot(object.pose[1] - held.picked_at[1])
-                    >= distance
+                && carried >= distance
             {
+                // It falls onto the table: its top back at the height it was picked at.
+                object.pose[2] = held.picked_at[2];
                 object.dropped = true;
                 self.lost = true;
             }

@@ -194,3 +194,39 @@ fn no_vacuum_at_a_pick_stops_there() {
     assert_eq!(outcome.steps_done, 1);
     assert!(arm.violations.is_empty());
 }
+
+#[test]
+fn a_robot_error_while_releasing_does_not_pick_the_part_again() {
+    let config = Config::default();
+    let plan = plan();
+    let clean = execute(plan.clone(), &config, &mut arm(&config, &plan));
+    let placed = clean
+        .events
+        .iter()
+        .find(|e| {
+            e.step == 0
+                && e.kind
+                    == EventKind::Reached {
+                        phase: Phase::Place,
+                    }
+        })
+        .unwrap()
+        .cycle;
+    for after in [0, 1, 50] {
+        let mut arm = arm(&config, &plan);
+        arm.faults.robot_errors = vec![placed + after];
+        let outcome = execute(plan.clone(), &config, &mut arm);
+        assert!(outcome.ok(), "{after}: {:?}", outcome.abort);
+        assert_eq!(outcome.recovered.len(), 1);
+        assert_eq!(outcome.steps_done, 2, "{after}");
+        assert!(arm.violations.is_empty());
+        for step in &plan.steps {
+            let o = arm.objects.iter().find(|o| o.id == step.object).unwrap();
+            let p = step.place;
+            assert!(
+                (o.pose[0] - p.x).hypot(o.pose[1] - p.y) < 1e-3,
+                "{after}: {o:?}"
+            );
+        }
+    }
+}

@@ -66,10 +66,10 @@ fn adversarial(i: u64, config: &Config) -> Message {
             Message::Plan(plan)
         }
         4 => {
-            // Huge values anywhere but yaw (a huge yaw is a valid angle).
+            // Huge values anywhere, yaw included (beyond two turns is no angle a plan means).
             let pose = &mut plan.steps[k].place;
-            *field(pose, rng.random_range(0..3)) =
-                rng.random_range(1e3..1e300) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            *field(pose, rng.random_range(0..4)) = sign * rng.random_range(1e3..1e300);
             Message::Plan(plan)
         }
         5 => {
@@ -159,6 +159,7 @@ fn ten_thousand_hostile_plans_are_each_rejected_and_move_nothing() {
         "BeyondReach",
         "EmptyStep",
         "DuplicateStep",
+        "YawOutOfRange",
         "NotWhereLeft",
     ] {
         assert!(kinds.contains_key(kind), "{kind} never seen: {kinds:?}");
