@@ -149,6 +149,13 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
             }
         }
     }
+    if generator.events_dropped > 0 && outcome.abort.is_none() {
+        // The ring is sized to the plan; if it overflowed, what happened is not known.
+        outcome.abort = Some(Abort::Robot {
+            step: progress.step,
+            error: format!("{} motion events were lost", generator.events_dropped),
+        });
+    }
     outcome.steps_done = progress.done;
     outcome.duration = generator.cycles() as f64 * CYCLE;
     outcome.stats = stats.summary();

@@ -96,6 +96,7 @@ impl Arm for FrankaArm {
         let (heartbeat, stop) = (self.heartbeat.clone(), self.stop.clone());
         let stats = &mut self.stats;
         let pose = &mut self.pose;
+        let mut last_call: Option<Instant> = None;
         // The callback: the generator's cycle and fixed-size conversions, nothing else.
         let result = self.robot.control_cartesian(|state, period_s, command| {
             let commanded = tip_pose(&state.o_t_ee_c, offset, pose[3]);
@@ -108,6 +109,12 @@ impl Arm for FrankaArm {
                 stop: stop.load(Ordering::Relaxed),
             };
             let t0 = Instant::now();
+            if let Some(last) = last_call {
+                let period_ns = t0.duration_since(last).as_nanos() as i64;
+                let expected = (period_s * 1e9) as i64;
+                stats.jitter.record((period_ns - expected).unsigned_abs());
+            }
+            last_call = Some(t0);
             let out = generator.cycle(&input);
             stats.compute.record(t0.elapsed().as_nanos() as u64);
             if input.periods > 1 {

@@ -226,9 +226,6 @@ fn franka(
         eprintln!("{}: {rejection}", plan_path.display());
         return Ok(ExitCode::from(1));
     }
-    for warning in dallebot_bridge::rt::prepare(80, cpu) {
-        eprintln!("warning: {warning}");
-    }
     let device: Box<dyn SuctionDevice> = if suction == "franka" {
         let gripper = dallebot_franka::VacuumGripper::connect(address)
             .with_context(|| format!("connecting to the vacuum gripper at {address}"))?;
@@ -256,6 +253,11 @@ fn franka(
             std::thread::sleep(Duration::from_millis(10));
         }
     });
+    // Realtime set-up last, on this thread only (libfranka runs the loop on the caller's
+    // thread): the suction and heartbeat threads keep normal priority.
+    for warning in dallebot_bridge::rt::prepare(80, cpu) {
+        eprintln!("warning: {warning}");
+    }
     let outcome = execute(plan, &config, &mut arm);
     Ok(report(plan_path, &outcome, 0))
 }

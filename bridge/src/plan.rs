@@ -223,8 +223,8 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
             check_pose(name, pose, config).map_err(reject)?;
         }
         let rotation = wrap(step.place.yaw - step.pick.yaw);
-        // Written so that a NaN (never expected after the checks above) is refused too.
-        if !(rotation.abs() <= config.max_rotation) {
+        // A NaN (not expected after the checks above) is refused too.
+        if rotation.is_nan() || rotation.abs() > config.max_rotation {
             return Err(reject(Reason::RotationTooLarge {
                 rotation,
                 limit: config.max_rotation,

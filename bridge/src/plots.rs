@@ -121,17 +121,20 @@ pub fn svg(s: &Series, fraction: f64) -> String {
         lo,
         hi,
         &mut |out, y| {
+            // Shade each span with suction on (one still on at the end runs to the end).
             let mut start = None;
-            for (i, &on) in s.suction.iter().enumerate() {
+            let on = s.suction.iter().chain(std::iter::once(&false));
+            for (i, &on) in on.enumerate() {
                 match (on, start) {
                     (true, None) => start = Some(s.t[i]),
                     (false, Some(t0)) => {
+                        let t1 = s.t.get(i).copied().unwrap_or(duration);
                         let _ = write!(
                             out,
                             "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{H}\" fill=\"#ddd\"/>",
                             x(t0),
                             y(hi),
-                            x(s.t[i]) - x(t0)
+                            x(t1) - x(t0)
                         );
                         start = None;
                     }

@@ -21,13 +21,23 @@ pub fn prepare(priority: i32, cpu: Option<usize>) -> Vec<String> {
                 "no realtime priority (SCHED_FIFO {priority} not permitted): the loop may miss periods; allow it with `rtprio 99` for your group in /etc/security/limits.conf"
             ));
         }
-        if let Some(cpu) = cpu {
+        if let Some(cpu) = cpu.filter(|&c| c >= libc::CPU_SETSIZE as usize) {
+            warnings.push(format!(
+                "CPU {cpu} does not exist (at most {})",
+                libc::CPU_SETSIZE - 1
+            ));
+        } else if let Some(cpu) = cpu {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
             libc::CPU_SET(cpu, &mut set);
-            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            let rc = libc::pthread_setaffinity_np(
+                libc::pthread_self(),
+                std::mem::size_of::<libc::cpu_set_t>(),
+                &set,
+            );
+            if rc != 0 {
                 warnings.push(format!(
                     "could not pin the loop to CPU {cpu}: {}",
-                    std::io::Error::last_os_error()
+                    std::io::Error::from_raw_os_error(rc)
                 ));
             }
         }

@@ -4,7 +4,7 @@
 //! as an `Error` with its kind and message. Built against an installed libfranka with the
 //! `libfranka` feature, otherwise against a stand-in whose plant tests install (`standin`).
 
-use std::ffi::{CString, c_char, c_int, c_void};
+use std::ffi::{CStr, CString, c_int, c_void};
 use std::ptr::NonNull;
 
 #[allow(
@@ -50,12 +50,11 @@ fn check(code: c_int, error: &sys::dbt_franka_error) -> Result<(), Error> {
         sys::dbt_franka_code_DBT_FRANKA_CALLBACK => ErrorKind::Callback,
         _ => ErrorKind::Other,
     };
-    // SAFETY: the shim always NUL-terminates the message.
-    let message = unsafe { std::ffi::CStr::from_ptr(error.message.as_ptr()) };
-    Err(Error {
-        kind,
-        message: message.to_string_lossy().into_owned(),
-    })
+    let bytes: Vec<u8> = error.message.iter().map(|&c| c as u8).collect();
+    let message = CStr::from_bytes_until_nul(&bytes)
+        .map(|m| m.to_string_lossy().into_owned())
+        .unwrap_or_else(|_| String::from_utf8_lossy(&bytes).into_owned());
+    Err(Error { kind, message })
 }
 
 fn address(address: &str) -> Result<CString, Error> {
@@ -280,7 +279,3 @@ impl Drop for VacuumGripper {
 
 #[cfg(not(feature = "libfranka"))]
 pub mod standin;
-
-// Keeps c_char in use for the bindings' string types on every platform.
-#[allow(dead_code)]
-type CChar = c_char;

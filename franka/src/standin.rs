@@ -1,6 +1,7 @@
 //! The stand-in's plant: a simulator (the tests use dallebot's simulated Panda) installed
 //! behind the stand-in libfranka, so that the shim, bindings and wrapper run for real.
-//! One plant at a time: `install` holds a process-wide lock until the guard drops.
+//! One plant at a time: `install` holds a process-wide lock until the guard drops, and
+//! dropping the guard waits until no stand-in call is using the plant.
 
 use super::sys;
 use std::ffi::{c_char, c_int, c_void};
@@ -79,8 +80,9 @@ unsafe extern "C" fn command(
             unsafe { *next_period_ms = next };
             0
         }
+        Err(_) if message_len == 0 => 1,
         Err(text) => {
-            let n = text.len().min(message_len.saturating_sub(1));
+            let n = text.len().min(message_len - 1);
             unsafe {
                 std::ptr::copy_nonoverlapping(text.as_ptr() as *const c_char, message, n);
                 *message.add(n) = 0;

@@ -194,7 +194,7 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
                 "<tr><td>{} {}</td><td>{:.3}, {:.3}</td><td>{:.3}, {:.3}</td><td>{off:.2}</td><td>{turn:.2}</td></tr>",
                 object.id,
                 escape(
-                    &p.described
+                    p.described
                         .objects
                         .get(object.id)
                         .map_or("", |o| o.noun.as_str())

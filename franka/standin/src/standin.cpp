@@ -10,33 +10,40 @@
 #include <franka/vacuum_gripper.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <mutex>
 #include <optional>
+#include <shared_mutex>
 #include <thread>
 
 #include "dbt_standin.h"
 
 namespace {
 
-std::mutex plant_mutex;
+// Every call into the plant holds this shared for its whole duration (a control() call for
+// the whole motion); uninstalling takes it exclusively, so it waits until no call uses the
+// plant any more.
+std::shared_mutex plant_mutex;
 std::optional<dbt_standin_plant> installed;
 
-dbt_standin_plant plant_or_throw() {
-  std::lock_guard<std::mutex> lock(plant_mutex);
-  if (!installed) {
-    throw franka::NetworkException(
-        "libfranka stand-in: this build has no real libfranka (rebuild with --features "
-        "libfranka and LIBFRANKA_DIR set to connect to a Panda)");
+struct PlantCall {
+  std::shared_lock<std::shared_mutex> lock{plant_mutex};
+  dbt_standin_plant plant{};
+
+  PlantCall() {
+    if (!installed) {
+      throw franka::NetworkException(
+          "libfranka stand-in: this build has no real libfranka (rebuild with --features "
+          "libfranka and LIBFRANKA_DIR set to connect to a Panda)");
+    }
+    plant = *installed;
   }
-  return *installed;
-}
+};
 
 }  // namespace
 
 extern "C" void dbt_standin_install(const dbt_standin_plant* plant) {
-  std::lock_guard<std::mutex> lock(plant_mutex);
+  std::unique_lock<std::shared_mutex> lock(plant_mutex);
   if (plant) {
     installed = *plant;
   } else {
@@ -67,17 +74,18 @@ CartesianPose::CartesianPose(std::initializer_list<double> cartesian_pose) {
   std::copy(cartesian_pose.begin(), cartesian_pose.end(), O_T_EE.begin());
 }
 
-ControlException::ControlException(const std::string& what) noexcept : Exception(what) {}
+ControlException::ControlException(const std::string& what) : Exception(what) {}
 
 Robot::Robot(const std::string& /*franka_address*/, RealtimeConfig /*realtime_config*/,
              size_t /*log_size*/) {
-  plant_or_throw();
+  const PlantCall call;
 }
 
 Robot::~Robot() noexcept = default;
 
 RobotState Robot::readOnce() {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   RobotState state;
   plant.read_pose(plant.context, state.O_T_EE.data());
   state.O_T_EE_c = state.O_T_EE;
@@ -89,8 +97,13 @@ RobotState Robot::readOnce() {
 void Robot::control(
     std::function<CartesianPose(const RobotState&, franka::Duration)> motion_generator_callback,
     ControllerMode /*controller_mode*/, bool /*limit_rate*/, double /*cutoff_frequency*/) {
-  const dbt_standin_plant plant = plant_or_throw();
-  RobotState state = readOnce();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
+  // Not readOnce(): this call already holds the plant.
+  RobotState state;
+  plant.read_pose(plant.context, state.O_T_EE.data());
+  state.O_T_EE_c = state.O_T_EE;
+  state.O_T_EE_d = state.O_T_EE;
   state.robot_mode = RobotMode::kMove;
   Duration period(0);
   while (true) {
@@ -118,18 +131,20 @@ void Robot::control(
 }
 
 void Robot::automaticErrorRecovery() {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   if (plant.recover(plant.context) != 0) {
     throw CommandException("libfranka stand-in: automatic error recovery failed");
   }
 }
 
-VacuumGripper::VacuumGripper(const std::string& /*franka_address*/) { plant_or_throw(); }
+VacuumGripper::VacuumGripper(const std::string& /*franka_address*/) { const PlantCall call; }
 VacuumGripper::~VacuumGripper() noexcept = default;
 
 bool VacuumGripper::vacuum(uint8_t /*vacuum*/, std::chrono::milliseconds timeout,
                            ProductionSetupProfile /*profile*/) const {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   plant.suction(plant.context, 1);
   // Blocks until vacuum or the timeout, as the real gripper's command does.
   const auto deadline = std::chrono::steady_clock::now() + timeout;
@@ -143,19 +158,22 @@ bool VacuumGripper::vacuum(uint8_t /*vacuum*/, std::chrono::milliseconds timeout
 }
 
 bool VacuumGripper::dropOff(std::chrono::milliseconds /*timeout*/) const {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   plant.suction(plant.context, 0);
   return true;
 }
 
 bool VacuumGripper::stop() const {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   plant.suction(plant.context, 0);
   return true;
 }
 
 VacuumGripperState VacuumGripper::readOnce() const {
-  const dbt_standin_plant plant = plant_or_throw();
+  const PlantCall call;
+  const dbt_standin_plant& plant = call.plant;
   VacuumGripperState state;
   const bool held = plant.vacuum(plant.context) != 0;
   state.in_control_range = held;

@@ -11,7 +11,7 @@ struct Exception : public std::runtime_error {
 };
 
 struct ControlException : public Exception {
-  explicit ControlException(const std::string& what) noexcept;
+  explicit ControlException(const std::string& what);
 };
 
 struct NetworkException : public Exception {
