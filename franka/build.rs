@@ -88,27 +88,31 @@ fn find_libfranka() -> PathBuf {
         })
 }
 
-/// Reads PACKAGE_VERSION from the CMake version file libfranka installs.
+/// Checks libfranka's version: LIBFRANKA_VERSION if set, else PACKAGE_VERSION from the CMake
+/// version file libfranka installs.
 fn check_version(prefix: &Path) {
+    println!("cargo:rerun-if-env-changed=LIBFRANKA_VERSION");
     let files = [
         "lib/cmake/Franka/FrankaConfigVersion.cmake",
         "share/Franka/cmake/FrankaConfigVersion.cmake",
     ];
-    let Some(text) = files
-        .iter()
-        .find_map(|f| std::fs::read_to_string(prefix.join(f)).ok())
-    else {
-        println!(
-            "cargo:warning=libfranka at {} has no FrankaConfigVersion.cmake; cannot check that it is 0.9.x",
-            prefix.display()
-        );
-        return;
+    let version = match std::env::var("LIBFRANKA_VERSION") {
+        Ok(v) => v,
+        Err(_) => {
+            let Some(text) = files.iter().find_map(|f| std::fs::read_to_string(prefix.join(f)).ok())
+            else {
+                fail(&format!(
+                    "libfranka at {} has no FrankaConfigVersion.cmake to read its version from; set LIBFRANKA_VERSION (e.g. 0.9.2) if you know it is a 0.9.x",
+                    prefix.display()
+                ));
+            };
+            text.lines()
+                .find_map(|l| l.trim().strip_prefix("set(PACKAGE_VERSION \""))
+                .and_then(|v| v.split('"').next())
+                .unwrap_or("")
+                .to_owned()
+        }
     };
-    let version = text
-        .lines()
-        .find_map(|l| l.trim().strip_prefix("set(PACKAGE_VERSION \""))
-        .and_then(|v| v.split('"').next())
-        .unwrap_or("");
     let parts: Vec<u32> = version.split('.').filter_map(|p| p.parse().ok()).collect();
     let ok = matches!(parts.as_slice(), [0, 9, patch, ..] if *patch >= 1);
     if !ok {

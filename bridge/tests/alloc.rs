@@ -1,39 +1,50 @@
 //! The realtime loop allocates nothing: a counting global allocator watches every call of
 //! the motion generator over more than 10,000 cycles (moving, gripping, releasing, a lost
-//! period, braking after a lost heartbeat).
+//! period, braking after a lost heartbeat). The Ruckig binding is C++, whose `new` the
+//! global allocator does not see: this test binary also interposes C's malloc, calloc and
+//! realloc (forwarding to glibc's), which libstdc++'s `operator new` calls.
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::motion::{CycleInput, MotionGenerator};
+use dallebot_bridge::otg::{Limits, Otg};
 use dallebot_bridge::plan::validate;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::waypoints::expand;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
 thread_local! {
-    // Only this thread's calls into the generator count (the test harness allocates too).
+    // Only this thread's watched calls count (the test harness and the other test allocate
+    // too, on their threads).
     static WATCHING: Cell<bool> = const { Cell::new(false) };
+    static RUST_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+    static C_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// Counts one allocation in `counter` if this thread is watching.
+fn count(counter: &'static std::thread::LocalKey<Cell<u64>>) {
+    // try_with: an allocation may come while a thread's locals are being torn down.
+    if WATCHING.try_with(|w| w.get()).unwrap_or(false) {
+        let _ = counter.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+fn counted() -> (u64, u64) {
+    (RUST_ALLOCATIONS.with(|c| c.get()), C_ALLOCATIONS.with(|c| c.get()))
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if WATCHING.with(|w| w.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count(&RUST_ALLOCATIONS);
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        if WATCHING.with(|w| w.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count(&RUST_ALLOCATIONS);
         unsafe { System.realloc(ptr, layout, size) }
     }
 }
@@ -41,8 +52,32 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+unsafe extern "C" {
+    fn __libc_malloc(size: usize) -> *mut std::ffi::c_void;
+    fn __libc_calloc(n: usize, size: usize) -> *mut std::ffi::c_void;
+    fn __libc_realloc(p: *mut std::ffi::c_void, size: usize) -> *mut std::ffi::c_void;
+}
+
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn malloc(size: usize) -> *mut std::ffi::c_void {
+    count(&C_ALLOCATIONS);
+    unsafe { __libc_malloc(size) }
+}
+
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn calloc(n: usize, size: usize) -> *mut std::ffi::c_void {
+    count(&C_ALLOCATIONS);
+    unsafe { __libc_calloc(n, size) }
+}
+
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn realloc(p: *mut std::ffi::c_void, size: usize) -> *mut std::ffi::c_void {
+    count(&C_ALLOCATIONS);
+    unsafe { __libc_realloc(p, size) }
+}
+
 /// Runs a generator against an ideal arm (measured = commanded, vacuum when suction is on),
-/// counting allocations inside `cycle` only. Returns (cycles, allocations).
+/// counting allocations inside `cycle` only. Returns (cycles, Rust and C allocations).
 fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
     let config = Config::default();
     // A plan of at least five steps: well over 10,000 cycles.
@@ -62,7 +97,7 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         commanded: config.home,
         ..CycleInput::default()
     };
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = counted();
     let mut calls = 0u64;
     loop {
         WATCHING.with(|w| w.set(true));
@@ -83,10 +118,8 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
         assert!(calls < 1_000_000);
     }
     while handles.events.pop().is_ok() {}
-    (
-        generator.cycles(),
-        ALLOCATIONS.load(Ordering::Relaxed) - before,
-    )
+    let after = counted();
+    (generator.cycles(), (after.0 - before.0) + (after.1 - before.1))
 }
 
 #[test]
@@ -100,12 +133,22 @@ fn the_generator_allocates_nothing_in_ten_thousand_cycles() {
 }
 
 #[test]
-fn the_counter_sees_an_allocation() {
-    // The check above would pass trivially if the allocator did not count.
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+fn the_counters_see_rust_and_cpp_allocations() {
+    // The check above would pass trivially if the counters did not count.
+    let before = counted();
     WATCHING.with(|w| w.set(true));
     let v = std::hint::black_box(vec![1u8; 64]);
     WATCHING.with(|w| w.set(false));
     drop(v);
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 1);
+    let after = counted();
+    assert_eq!(after.0 - before.0, 1);
+    // A Rust allocation reaches malloc too; building a Ruckig instance adds C++ `new`s.
+    let rust_via_malloc = after.1 - before.1;
+    WATCHING.with(|w| w.set(true));
+    let otg = std::hint::black_box(Otg::new(0.001, &Limits::default()));
+    WATCHING.with(|w| w.set(false));
+    drop(otg);
+    let c_only = counted().1 - after.1;
+    assert!(c_only >= 1 && rust_via_malloc >= 1, "{c_only} {rust_via_malloc}");
+    assert_eq!(counted().0, after.0, "the Ruckig instance is C++'s, not Rust's");
 }

@@ -80,7 +80,7 @@ pub(super) fn register(r: &mut Registry) {
         params: vec![
             param("backend", Text, Some("sim"), "`sim`: the simulated Panda (a real Panda runs through `dallebot-bridge`)"),
             param("config", Text, Some(""), "bridge settings file (JSON, the README's bridge settings); empty for the defaults"),
-            param("limit_fraction", Float, Some("0.5"), "share of the Panda's Cartesian limits plans run at"),
+            param("limit_fraction", Float, Some("0.5"), "share of the Panda's Cartesian limits plans run at (overrides the settings file's)"),
         ],
         build: |p| {
             let backend = p.text("backend")?;
