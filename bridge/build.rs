@@ -16,6 +16,10 @@ fn main() {
     println!("cargo:rerun-if-changed=cxx/otg.h");
     println!("cargo:rerun-if-changed=src/otg.rs");
     println!("cargo:rerun-if-env-changed=RUCKIG_INCLUDE_DIR");
+    // Built against an installed libfranka outside the loader's paths: find it at run time.
+    if let Ok(dir) = std::env::var("DEP_DBT_FRANKA_LIBDIR") {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
+    }
 }
 
 /// The `include/` folder of the `ruckig` package this build resolved to. The crate exports

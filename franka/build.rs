@@ -24,7 +24,9 @@ fn main() {
             .find(|l| l.join("libfranka.so").exists())
             .unwrap_or_else(|| fail(&format!("no libfranka.so under {}/lib", prefix.display())));
         println!("cargo:rustc-link-search=native={}", lib.display());
-        println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
+        // For the binaries of dependent packages to find it at run time (their build
+        // scripts read DEP_DBT_FRANKA_LIBDIR and add an rpath).
+        println!("cargo:libdir={}", lib.display());
         println!("cargo:rustc-link-lib=dylib=franka");
         prefix.join("include")
     } else {
