@@ -101,8 +101,11 @@ fn check_version(prefix: &Path) {
     let version = match std::env::var("LIBFRANKA_VERSION") {
         Ok(v) => v,
         Err(_) => {
-            let Some(text) = files.iter().find_map(|f| std::fs::read_to_string(prefix.join(f)).ok())
-            else {
+            let found = files.iter().map(|f| prefix.join(f)).find(|p| p.exists());
+            if let Some(p) = &found {
+                println!("cargo:rerun-if-changed={}", p.display());
+            }
+            let Some(text) = found.and_then(|p| std::fs::read_to_string(p).ok()) else {
                 fail(&format!(
                     "libfranka at {} has no FrankaConfigVersion.cmake to read its version from; set LIBFRANKA_VERSION (e.g. 0.9.2) if you know it is a 0.9.x",
                     prefix.display()
