@@ -108,10 +108,19 @@ fn load_config(path: Option<&PathBuf>) -> Result<Config> {
     Ok(config)
 }
 
-/// Reads a plan; a plan that is not one is reported like any rejection (exit code 1).
-fn load_plan(path: &Path) -> Result<std::result::Result<Plan, String>> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(plan::parse(&bytes).map_err(|r| format!("{}: {r}", path.display())))
+/// Reads the settings and the plan; a plan that is not one is reported like any rejection
+/// (None: exit code 1).
+fn load(config: Option<&PathBuf>, plan_path: &Path) -> Result<Option<(Config, Plan)>> {
+    let config = load_config(config)?;
+    let bytes =
+        std::fs::read(plan_path).with_context(|| format!("reading {}", plan_path.display()))?;
+    match plan::parse(&bytes) {
+        Ok(p) => Ok(Some((config, p))),
+        Err(rejection) => {
+            eprintln!("{}: {rejection}", plan_path.display());
+            Ok(None)
+        }
+    }
 }
 
 /// Ctrl-C stops the arm: the generator brakes within the limits.
@@ -177,13 +186,8 @@ fn sim(
     live: bool,
     cpu: Option<usize>,
 ) -> Result<ExitCode> {
-    let config = load_config(config)?;
-    let plan = match load_plan(plan_path)? {
-        Ok(p) => p,
-        Err(rejection) => {
-            eprintln!("{rejection}");
-            return Ok(ExitCode::from(1));
-        }
+    let Some((config, plan)) = load(config, plan_path)? else {
+        return Ok(ExitCode::from(1));
     };
     let mut arm = SimPanda::new(config.home, SimPanda::objects_of(&plan));
     stop_on_ctrl_c(arm.stop.clone())?;
@@ -213,13 +217,8 @@ fn franka(
     cpu: Option<usize>,
     enforce_realtime: bool,
 ) -> Result<ExitCode> {
-    let config = load_config(config)?;
-    let plan = match load_plan(plan_path)? {
-        Ok(p) => p,
-        Err(rejection) => {
-            eprintln!("{rejection}");
-            return Ok(ExitCode::from(1));
-        }
+    let Some((config, plan)) = load(config, plan_path)? else {
+        return Ok(ExitCode::from(1));
     };
     // Refuse a bad plan before touching the robot.
     if let Err(rejection) = plan::validate(plan.clone(), &config) {

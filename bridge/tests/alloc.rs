@@ -32,7 +32,10 @@ fn count(counter: &'static std::thread::LocalKey<Cell<u64>>) {
 }
 
 fn counted() -> (u64, u64) {
-    (RUST_ALLOCATIONS.with(|c| c.get()), C_ALLOCATIONS.with(|c| c.get()))
+    (
+        RUST_ALLOCATIONS.with(|c| c.get()),
+        C_ALLOCATIONS.with(|c| c.get()),
+    )
 }
 
 unsafe impl GlobalAlloc for Counting {
@@ -58,18 +61,24 @@ unsafe extern "C" {
     fn __libc_realloc(p: *mut std::ffi::c_void, size: usize) -> *mut std::ffi::c_void;
 }
 
+/// # Safety
+/// C's `malloc` contract; forwarded to glibc's.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn malloc(size: usize) -> *mut std::ffi::c_void {
     count(&C_ALLOCATIONS);
     unsafe { __libc_malloc(size) }
 }
 
+/// # Safety
+/// C's `calloc` contract; forwarded to glibc's.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn calloc(n: usize, size: usize) -> *mut std::ffi::c_void {
     count(&C_ALLOCATIONS);
     unsafe { __libc_calloc(n, size) }
 }
 
+/// # Safety
+/// C's `realloc` contract; forwarded to glibc's.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn realloc(p: *mut std::ffi::c_void, size: usize) -> *mut std::ffi::c_void {
     count(&C_ALLOCATIONS);
@@ -119,7 +128,10 @@ fn run(seed: u64, heartbeat_stops_at: Option<u64>) -> (u64, u64) {
     }
     while handles.events.pop().is_ok() {}
     let after = counted();
-    (generator.cycles(), (after.0 - before.0) + (after.1 - before.1))
+    (
+        generator.cycles(),
+        (after.0 - before.0) + (after.1 - before.1),
+    )
 }
 
 #[test]
@@ -149,6 +161,13 @@ fn the_counters_see_rust_and_cpp_allocations() {
     WATCHING.with(|w| w.set(false));
     drop(otg);
     let c_only = counted().1 - after.1;
-    assert!(c_only >= 1 && rust_via_malloc >= 1, "{c_only} {rust_via_malloc}");
-    assert_eq!(counted().0, after.0, "the Ruckig instance is C++'s, not Rust's");
+    assert!(
+        c_only >= 1 && rust_via_malloc >= 1,
+        "{c_only} {rust_via_malloc}"
+    );
+    assert_eq!(
+        counted().0,
+        after.0,
+        "the Ruckig instance is C++'s, not Rust's"
+    );
 }

@@ -3,20 +3,28 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::limits::PANDA;
+use dallebot_bridge::plan::Plan;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::trace;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn bridge() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dallebot-bridge"))
 }
 
+/// Writes a random plan into `dir` as plan.json.
+fn plan_file(dir: &Path, seed: u64, objects: usize) -> (Plan, PathBuf) {
+    let plan = random_plan(seed, objects, &Config::default());
+    let path = dir.join("plan.json");
+    std::fs::write(&path, serde_json::to_vec(&plan).unwrap()).unwrap();
+    (plan, path)
+}
+
 #[test]
 fn sim_writes_a_trace_within_the_limits() {
     let dir = tempfile::tempdir().unwrap();
-    let plan = random_plan(7, 4, &Config::default());
-    let plan_path = dir.path().join("plan.json");
-    std::fs::write(&plan_path, serde_json::to_vec(&plan).unwrap()).unwrap();
+    let (plan, plan_path) = plan_file(dir.path(), 7, 4);
     let trace_path = dir.path().join("trace.csv");
     let out = bridge()
         .args(["sim", "--plan"])
@@ -156,9 +164,7 @@ fn a_rejected_plan_exits_non_zero_and_says_why() {
 #[test]
 fn ctrl_c_brakes_the_arm_to_rest_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
-    let plan = random_plan(11, 3, &Config::default());
-    let plan_path = dir.path().join("plan.json");
-    std::fs::write(&plan_path, serde_json::to_vec(&plan).unwrap()).unwrap();
+    let (_, plan_path) = plan_file(dir.path(), 11, 3);
     let trace_path = dir.path().join("trace.csv");
     let child = bridge()
         .args(["sim", "--live", "--plan"])
@@ -194,12 +200,7 @@ fn ctrl_c_brakes_the_arm_to_rest_and_says_so() {
 #[test]
 fn franka_without_libfranka_says_what_to_do() {
     let dir = tempfile::tempdir().unwrap();
-    let plan_path = dir.path().join("plan.json");
-    std::fs::write(
-        &plan_path,
-        serde_json::to_vec(&random_plan(1, 2, &Config::default())).unwrap(),
-    )
-    .unwrap();
+    let (_, plan_path) = plan_file(dir.path(), 1, 2);
     let out = bridge()
         .args(["franka", "--address", "172.16.0.2", "--plan"])
         .arg(&plan_path)

@@ -83,15 +83,23 @@ Robot::Robot(const std::string& /*franka_address*/, RealtimeConfig /*realtime_co
 
 Robot::~Robot() noexcept = default;
 
-RobotState Robot::readOnce() {
-  const PlantCall call;
-  const dbt_standin_plant& plant = call.plant;
+namespace {
+
+// The robot at rest where the plant says it is.
+RobotState state_at_rest(const dbt_standin_plant& plant, RobotMode mode) {
   RobotState state;
   plant.read_pose(plant.context, state.O_T_EE.data());
   state.O_T_EE_c = state.O_T_EE;
   state.O_T_EE_d = state.O_T_EE;
-  state.robot_mode = RobotMode::kIdle;
+  state.robot_mode = mode;
   return state;
+}
+
+}  // namespace
+
+RobotState Robot::readOnce() {
+  const PlantCall call;
+  return state_at_rest(call.plant, RobotMode::kIdle);
 }
 
 void Robot::control(
@@ -100,11 +108,7 @@ void Robot::control(
   const PlantCall call;
   const dbt_standin_plant& plant = call.plant;
   // Not readOnce(): this call already holds the plant.
-  RobotState state;
-  plant.read_pose(plant.context, state.O_T_EE.data());
-  state.O_T_EE_c = state.O_T_EE;
-  state.O_T_EE_d = state.O_T_EE;
-  state.robot_mode = RobotMode::kMove;
+  RobotState state = state_at_rest(plant, RobotMode::kMove);
   Duration period(0);
   while (true) {
     const CartesianPose command = motion_generator_callback(state, period);
