@@ -284,8 +284,8 @@ impl MotionGenerator {
         let period = periods as f64 * CYCLE;
         let mut guard = self.guard;
         if let Err(violation) = limits::check(&guard.push(self.state.position, period), &PANDA) {
-            // Never send it: brake from the last command sent instead (within the limits
-            // by construction), or hold it if already stopping.
+            // Never send it. Brake from the last command sent instead; if even that step is
+            // beyond the limits (or the arm is already stopping), hold the last command.
             self.emit(EventKind::Guard { violation });
             self.state = before;
             if !self.stopping() {
@@ -293,7 +293,23 @@ impl MotionGenerator {
                 let _ = self.update();
             }
             guard = self.guard;
-            guard.push(self.state.position, period);
+            if limits::check(&guard.push(self.state.position, period), &PANDA).is_err() {
+                self.state = Kinematic {
+                    position: before.position,
+                    ..Kinematic::default()
+                };
+                let reason = match self.mode {
+                    Mode::Braking(reason) => reason,
+                    Mode::Settling {
+                        stopped: Some(reason),
+                        ..
+                    } => reason,
+                    _ => StopReason::Guard,
+                };
+                self.settle(before.position, Some(reason));
+                guard = self.guard;
+                guard.push(self.state.position, period);
+            }
         }
         self.guard = guard;
         CycleOutput {
@@ -602,5 +618,56 @@ mod tests {
             .filter(|e| e.kind == EventKind::Released)
             .count();
         assert_eq!(released, 1);
+    }
+
+    #[test]
+    fn the_guard_refuses_a_command_beyond_the_robots_limits() {
+        // Settings that bypass `Config::check`: plans at three times the Panda's limits.
+        let config = Config {
+            limit_fraction: 3.0,
+            ..Config::default()
+        };
+        let all = waypoints(&Config::default());
+        let (mut generator, mut handles) = MotionGenerator::new(&config, all.len(), 64);
+        for w in &all {
+            handles.waypoints.push(*w).unwrap();
+        }
+        let mut robot = Differentiator::default();
+        robot.reset(config.home);
+        let mut input = CycleInput {
+            measured: config.home,
+            commanded: config.home,
+            ..CycleInput::default()
+        };
+        let mut first_violation = None;
+        for n in 0..20_000u64 {
+            let out = generator.cycle(&input);
+            if n > 0 {
+                let d = robot.push(out.command, CYCLE);
+                if first_violation.is_none() && limits::check(&d, &PANDA).is_err() {
+                    first_violation = Some(n);
+                }
+            }
+            input.measured = out.command;
+            input.commanded = out.command;
+            input.periods = 1;
+            input.heartbeat = n / 10;
+            if out.finished {
+                break;
+            }
+        }
+        let events: Vec<Event> = std::iter::from_fn(|| handles.events.pop().ok()).collect();
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e.kind, EventKind::Guard { .. }))
+        );
+        assert!(events.iter().any(|e| e.kind
+            == EventKind::Braking {
+                reason: StopReason::Guard
+            }));
+        // No command beyond the robot's limits went out.
+        assert_eq!(first_violation, None);
+        assert_eq!(stopped(&events), Some(StopReason::Guard));
     }
 }
