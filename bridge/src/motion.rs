@@ -67,7 +67,9 @@ pub enum StopReason {
 impl std::fmt::Display for StopReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            StopReason::HeartbeatLost => write!(f, "the dataflow's heartbeat stopped"),
+            StopReason::HeartbeatLost => {
+                write!(f, "the heartbeat stopped (its source went silent)")
+            }
             StopReason::PlanStalled => {
                 write!(f, "the plan stream stopped while the arm was moving")
             }

@@ -10,7 +10,7 @@ use crate::robot::{Arm, RobotError, TraceSample};
 use crate::stats::LoopStats;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// An object on the simulated table: its suction point (x, y, z of its top, yaw).
@@ -22,18 +22,11 @@ pub struct SimObject {
     pub dropped: bool,
 }
 
-/// Where the heartbeat the arm sees comes from.
-#[derive(Clone, Debug)]
-pub enum Heartbeat {
-    /// Beats every 10 ms of simulated time until the given cycle (never stops with None).
-    Simulated { stops_at: Option<u64> },
-    /// A counter the dataflow side increments.
-    Shared(Arc<AtomicU64>),
-}
-
 /// Faults to inject, for tests of the fault handling.
 #[derive(Clone, Debug, Default)]
 pub struct Faults {
+    /// The heartbeat stops at this cycle of simulated time.
+    pub heartbeat_stops_at: Option<u64>,
     /// Vacuum drops when this object has been carried this far (m) from its pick point.
     pub lose_part: Option<(usize, f64)>,
     /// No vacuum ever forms on this object.
@@ -82,7 +75,6 @@ pub struct SimPanda {
     pub faults: Faults,
     pub suction_model: SuctionModel,
     pub pacing: Pacing,
-    pub heartbeat: Heartbeat,
     pub stop: Arc<AtomicBool>,
     /// Commands beyond the robot's limits, in the order they came (the robot faults at the
     /// first; kept for reports).
@@ -120,7 +112,6 @@ impl SimPanda {
             faults: Faults::default(),
             suction_model: SuctionModel::default(),
             pacing: Pacing::Fast,
-            heartbeat: Heartbeat::Simulated { stops_at: None },
             stop: Arc::new(AtomicBool::new(false)),
             violations: Vec::new(),
             time: 0,
@@ -237,14 +228,14 @@ impl SimPanda {
         self.held.is_some() && !self.lost
     }
 
+    /// The simulated heartbeat: one beat per 10 ms of simulated time, until it is made to
+    /// stop (`faults.heartbeat_stops_at`).
     fn heartbeat_now(&self) -> u64 {
-        match &self.heartbeat {
-            Heartbeat::Simulated { stops_at } => {
-                let t = stops_at.map_or(self.time, |s| self.time.min(s));
-                t / 10
-            }
-            Heartbeat::Shared(counter) => counter.load(Ordering::Acquire),
-        }
+        let t = self
+            .faults
+            .heartbeat_stops_at
+            .map_or(self.time, |s| self.time.min(s));
+        t / 10
     }
 
     /// The cup and the objects after a command.

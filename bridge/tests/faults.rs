@@ -6,7 +6,7 @@ use dallebot_bridge::execute::{Abort, Outcome, execute};
 use dallebot_bridge::motion::{EventKind, StopReason};
 use dallebot_bridge::plan::{Plan, Pose, Step, wrap};
 use dallebot_bridge::robot::Arm;
-use dallebot_bridge::sim::{Heartbeat, SimPanda};
+use dallebot_bridge::sim::SimPanda;
 use dallebot_bridge::waypoints::Phase;
 
 fn plan() -> Plan {
@@ -91,7 +91,7 @@ fn heartbeat_lost_mid_transfer_stops_within_the_limits() {
     let at = mid_transfer(&config);
     let plan = plan();
     let mut arm = arm(&config, &plan);
-    arm.heartbeat = Heartbeat::Simulated { stops_at: Some(at) };
+    arm.faults.heartbeat_stops_at = Some(at);
     let outcome = execute(plan, &config, &mut arm);
     assert_eq!(stop_reason(&outcome), (0, StopReason::HeartbeatLost));
     assert_eq!(outcome.steps_done, 0);
