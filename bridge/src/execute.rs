@@ -5,7 +5,7 @@
 
 use crate::config::Config;
 use crate::motion::{CYCLE, Event, EventKind, MotionGenerator, StopReason};
-use crate::plan::{self, Plan, Rejection};
+use crate::plan::{self, Plan, Rejection, ValidPlan};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;
 use crate::waypoints::{self, Phase, Waypoint};
@@ -72,6 +72,18 @@ pub struct Outcome {
 }
 
 impl Outcome {
+    fn empty(steps: usize) -> Outcome {
+        Outcome {
+            steps,
+            steps_done: 0,
+            abort: None,
+            recovered: Vec::new(),
+            events: Vec::new(),
+            duration: 0.0,
+            stats: LoopSummary::default(),
+        }
+    }
+
     pub fn ok(&self) -> bool {
         self.abort.is_none()
     }
@@ -80,22 +92,18 @@ impl Outcome {
 /// Validates and executes a plan on an arm.
 pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
     let steps = plan.steps.len();
-    let mut outcome = Outcome {
-        steps,
-        steps_done: 0,
-        abort: None,
-        recovered: Vec::new(),
-        events: Vec::new(),
-        duration: 0.0,
-        stats: LoopSummary::default(),
-    };
-    let valid = match plan::validate(plan, config) {
-        Ok(v) => v,
-        Err(rejection) => {
-            outcome.abort = Some(Abort::Rejected(rejection));
-            return outcome;
-        }
-    };
+    match plan::validate(plan, config) {
+        Ok(valid) => execute_valid(valid, config, arm),
+        Err(rejection) => Outcome {
+            abort: Some(Abort::Rejected(rejection)),
+            ..Outcome::empty(steps)
+        },
+    }
+}
+
+/// Executes a plan that passed validation (with the same settings).
+pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Outcome {
+    let mut outcome = Outcome::empty(valid.plan.steps.len());
     let all = waypoints::expand(&valid, config);
     let (mut generator, mut handles) =
         MotionGenerator::new(config, all.len() + 8, 4 * all.len() + 64);

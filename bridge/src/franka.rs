@@ -9,7 +9,6 @@ use crate::suction::SuctionThread;
 use dallebot_franka::{Control, ErrorKind, Robot};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::Instant;
 
 /// The end-effector pose (column-major 4x4) of a tip pose: rotation Rz(yaw)·Rx(pi).
 pub fn ee_matrix(tip: [f64; 4], tool_offset: f64) -> [f64; 16] {
@@ -96,7 +95,6 @@ impl Arm for FrankaArm {
         let (heartbeat, stop) = (self.heartbeat.clone(), self.stop.clone());
         let stats = &mut self.stats;
         let pose = &mut self.pose;
-        let mut last_call: Option<Instant> = None;
         // The callback: the generator's cycle and fixed-size conversions, nothing else.
         let result = self.robot.control_cartesian(|state, period_s, command| {
             let commanded = tip_pose(&state.o_t_ee_c, offset, pose[3]);
@@ -108,18 +106,7 @@ impl Arm for FrankaArm {
                 heartbeat: heartbeat.load(Ordering::Acquire),
                 stop: stop.load(Ordering::Relaxed),
             };
-            let t0 = Instant::now();
-            if let Some(last) = last_call {
-                let period_ns = t0.duration_since(last).as_nanos() as i64;
-                let expected = (period_s * 1e9) as i64;
-                stats.jitter.record((period_ns - expected).unsigned_abs());
-            }
-            last_call = Some(t0);
-            let out = generator.cycle(&input);
-            stats.compute.record(t0.elapsed().as_nanos() as u64);
-            if input.periods > 1 {
-                stats.extrapolated += 1;
-            }
+            let out = stats.timed(input.periods, true, || generator.cycle(&input));
             link.set_suction(out.suction);
             *command = ee_matrix(out.command, offset);
             *pose = out.command;

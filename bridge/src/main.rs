@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use dallebot_bridge::config::Config;
-use dallebot_bridge::execute::{Abort, Outcome, execute};
+use dallebot_bridge::execute::{Abort, Outcome, execute, execute_valid};
 use dallebot_bridge::franka::FrankaArm;
 use dallebot_bridge::plan::{self, Plan};
 use dallebot_bridge::robot::TraceSample;
@@ -221,10 +221,13 @@ fn franka(
         return Ok(ExitCode::from(1));
     };
     // Refuse a bad plan before touching the robot.
-    if let Err(rejection) = plan::validate(plan.clone(), &config) {
-        eprintln!("{}: {rejection}", plan_path.display());
-        return Ok(ExitCode::from(1));
-    }
+    let valid = match plan::validate(plan, &config) {
+        Ok(v) => v,
+        Err(rejection) => {
+            eprintln!("{}: {rejection}", plan_path.display());
+            return Ok(ExitCode::from(1));
+        }
+    };
     let device: Box<dyn SuctionDevice> = if suction == "franka" {
         let gripper = dallebot_franka::VacuumGripper::connect(address)
             .with_context(|| format!("connecting to the vacuum gripper at {address}"))?;
@@ -239,7 +242,8 @@ fn franka(
         device,
         Duration::from_secs_f64(config.vacuum_timeout),
         Duration::from_millis(5),
-    );
+    )
+    .context("starting the suction thread")?;
     let robot = dallebot_franka::Robot::connect(address, enforce_realtime)
         .with_context(|| format!("connecting to the Panda at {address}"))?;
     let mut arm = FrankaArm::new(robot, config.tool_offset, suction).map_err(anyhow::Error::msg)?;
@@ -257,7 +261,7 @@ fn franka(
     for warning in dallebot_bridge::rt::prepare(80, cpu) {
         eprintln!("warning: {warning}");
     }
-    let outcome = execute(plan, &config, &mut arm);
+    let outcome = execute_valid(valid, &config, &mut arm);
     Ok(report(plan_path, &outcome, 0))
 }
 

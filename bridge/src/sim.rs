@@ -320,9 +320,7 @@ impl Arm for SimPanda {
 
     fn control(&mut self, generator: &mut MotionGenerator) -> Result<(), RobotError> {
         self.begin()?;
-        let start = Instant::now();
-        let mut deadline = start;
-        let mut last_wall = start;
+        let mut deadline = Instant::now();
         loop {
             let periods = self.next_periods();
             let input = CycleInput {
@@ -333,20 +331,8 @@ impl Arm for SimPanda {
                 heartbeat: self.heartbeat_now(),
                 stop: self.stop.load(Ordering::Relaxed),
             };
-            let t0 = Instant::now();
-            let output = generator.cycle(&input);
-            self.stats.compute.record(t0.elapsed().as_nanos() as u64);
-            if periods > 1 {
-                self.stats.extrapolated += 1;
-            }
-            if self.pacing == Pacing::Live && periods > 0 {
-                let now = Instant::now();
-                let period = now.duration_since(last_wall).as_nanos() as i64;
-                self.stats
-                    .jitter
-                    .record((period - 1_000_000 * periods as i64).unsigned_abs());
-                last_wall = now;
-            }
+            let paced = self.pacing == Pacing::Live;
+            let output = self.stats.timed(periods, paced, || generator.cycle(&input));
             self.accept(output.command, output.suction, periods)?;
             if output.finished {
                 return Ok(());

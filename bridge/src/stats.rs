@@ -91,9 +91,32 @@ pub struct LoopStats {
     pub jitter: Histogram,
     /// Periods longer than one cycle (lost packets), which the generator extrapolated over.
     pub extrapolated: u64,
+    last_call: Option<std::time::Instant>,
 }
 
 impl LoopStats {
+    /// Runs and times one call of the loop's callback, `periods` control periods after the
+    /// previous one (0 for a motion's first): its compute time, and with `paced` (a loop run
+    /// by a clock) how far the time since the previous call is from `periods` ms.
+    pub fn timed<T>(&mut self, periods: u32, paced: bool, callback: impl FnOnce() -> T) -> T {
+        let t0 = std::time::Instant::now();
+        if let Some(last) = self.last_call
+            && paced
+            && periods > 0
+        {
+            let since = t0.duration_since(last).as_nanos() as i64;
+            self.jitter
+                .record((since - 1_000_000 * periods as i64).unsigned_abs());
+        }
+        self.last_call = Some(t0);
+        let out = callback();
+        self.compute.record(t0.elapsed().as_nanos() as u64);
+        if periods > 1 {
+            self.extrapolated += 1;
+        }
+        out
+    }
+
     pub fn summary(&self) -> LoopSummary {
         LoopSummary {
             compute: self.compute.summary(),

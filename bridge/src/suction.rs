@@ -54,7 +54,7 @@ impl SuctionThread {
         mut device: Box<dyn SuctionDevice>,
         grip_timeout: Duration,
         poll: Duration,
-    ) -> SuctionThread {
+    ) -> std::io::Result<SuctionThread> {
         let link = Arc::new(SuctionLink::default());
         let shared = link.clone();
         let handle = std::thread::Builder::new()
@@ -94,12 +94,11 @@ impl SuctionThread {
                 if on && let Err(e) = device.release() {
                     report(e);
                 }
-            })
-            .expect("spawning the suction thread");
-        SuctionThread {
+            })?;
+        Ok(SuctionThread {
             link,
             handle: Some(handle),
-        }
+        })
     }
 }
 
@@ -310,7 +309,8 @@ mod tests {
             Box::new(Leaky(20)),
             Duration::from_millis(10),
             Duration::from_millis(1),
-        );
+        )
+        .unwrap();
         let link = thread.link.clone();
         assert!(!link.vacuum());
         link.set_suction(true);

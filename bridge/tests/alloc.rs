@@ -139,9 +139,11 @@ fn the_generator_allocates_nothing_in_ten_thousand_cycles() {
     let (cycles, allocations) = run(3, None);
     assert!(cycles > 10_000, "{cycles}");
     assert_eq!(allocations, 0);
-    let (cycles, allocations) = run(4, Some(6_000));
-    assert!(cycles > 6_000, "{cycles}");
+    let (braking, allocations) = run(4, Some(6_000));
+    assert!(braking > 6_000, "{braking}");
     assert_eq!(allocations, 0);
+    // The figure (shown with --nocapture).
+    println!("{cycles} + {braking} cycles in the realtime loop: 0 Rust, 0 C/C++ allocations");
 }
 
 #[test]

@@ -13,6 +13,18 @@ fn bridge() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dallebot-bridge"))
 }
 
+/// `dallebot-bridge sim` on a plan, writing a trace (`extra` arguments first).
+fn sim(extra: &[&str], plan: &Path, trace: &Path) -> Command {
+    let mut c = bridge();
+    c.arg("sim")
+        .args(extra)
+        .arg("--plan")
+        .arg(plan)
+        .arg("--trace")
+        .arg(trace);
+    c
+}
+
 /// Writes a random plan into `dir` as plan.json.
 fn plan_file(dir: &Path, seed: u64, objects: usize) -> (Plan, PathBuf) {
     let plan = random_plan(seed, objects, &Config::default());
@@ -26,13 +38,7 @@ fn sim_writes_a_trace_within_the_limits() {
     let dir = tempfile::tempdir().unwrap();
     let (plan, plan_path) = plan_file(dir.path(), 7, 4);
     let trace_path = dir.path().join("trace.csv");
-    let out = bridge()
-        .args(["sim", "--plan"])
-        .arg(&plan_path)
-        .arg("--trace")
-        .arg(&trace_path)
-        .output()
-        .unwrap();
+    let out = sim(&[], &plan_path, &trace_path).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -166,11 +172,7 @@ fn ctrl_c_brakes_the_arm_to_rest_and_says_so() {
     let dir = tempfile::tempdir().unwrap();
     let (_, plan_path) = plan_file(dir.path(), 11, 3);
     let trace_path = dir.path().join("trace.csv");
-    let child = bridge()
-        .args(["sim", "--live", "--plan"])
-        .arg(&plan_path)
-        .arg("--trace")
-        .arg(&trace_path)
+    let child = sim(&["--live"], &plan_path, &trace_path)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

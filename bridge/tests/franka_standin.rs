@@ -127,7 +127,8 @@ fn run(robot_error_at: Option<u64>) -> (dallebot_bridge::execute::Outcome, SimPa
         Box::new(FrankaVacuum { gripper, level: 80 }),
         Duration::from_secs(1),
         Duration::from_millis(2),
-    );
+    )
+    .unwrap();
     let mut arm = FrankaArm::new(robot, OFFSET, suction).unwrap();
     // The dataflow's heartbeat.
     let beating = Arc::new(AtomicBool::new(true));

@@ -164,6 +164,8 @@ fn ten_thousand_hostile_plans_are_each_rejected_and_move_nothing() {
     ] {
         assert!(kinds.contains_key(kind), "{kind} never seen: {kinds:?}");
     }
+    // The figure (shown with --nocapture).
+    println!("10000 messages rejected, none moved the arm: {kinds:?}");
 }
 
 /// Executes a decoded plan that must be refused; returns the refusal.

@@ -19,7 +19,15 @@ fn expected(plan: &Plan) -> Vec<(usize, [f64; 4])> {
     ends
 }
 
-fn run(seed: u64, config: &Config) {
+/// What one plan showed: steps, the worst object's position and yaw error, motion time.
+struct Seen {
+    steps: usize,
+    off: f64,
+    turn: f64,
+    duration: f64,
+}
+
+fn run(seed: u64, config: &Config) -> Seen {
     let plan = random_plan(seed, 5, config);
     let mut arm = SimPanda::new(config.home, SimPanda::objects_of(&plan));
     let outcome = execute(plan.clone(), config, &mut arm);
@@ -30,6 +38,12 @@ fn run(seed: u64, config: &Config) {
         arm.violations
     );
     assert_eq!(outcome.steps_done, plan.steps.len(), "seed {seed}");
+    let mut seen = Seen {
+        steps: plan.steps.len(),
+        off: 0.0,
+        turn: 0.0,
+        duration: outcome.duration,
+    };
     for (id, goal) in expected(&plan) {
         let o = arm.objects.iter().find(|o| o.id == id).unwrap();
         let d = (o.pose[0] - goal[0])
@@ -40,13 +54,23 @@ fn run(seed: u64, config: &Config) {
             d <= 1e-3 && turn <= 0.5f64.to_radians(),
             "seed {seed}: object {id} off by {d} m, {turn} rad"
         );
+        seen.off = seen.off.max(d);
+        seen.turn = seen.turn.max(turn);
     }
+    seen
 }
 
 #[test]
 fn thousand_random_plans_end_where_planned_without_violations() {
     let config = Config::default();
-    for seed in 0..1000 {
-        run(seed, &config);
-    }
+    let seen: Vec<Seen> = (0..1000).map(|seed| run(seed, &config)).collect();
+    // The figure (shown with --nocapture).
+    let max = |f: fn(&Seen) -> f64| seen.iter().map(f).fold(0.0, f64::max);
+    println!(
+        "1000 plans, {} steps, {:.0} s of motion, no violation; worst object off by {:.2e} m and {:.2e} degrees",
+        seen.iter().map(|s| s.steps).sum::<usize>(),
+        seen.iter().map(|s| s.duration).sum::<f64>(),
+        max(|s| s.off),
+        max(|s| s.turn).to_degrees()
+    );
 }
