@@ -115,8 +115,9 @@ enum Command {
     /// Plan a rearrangement for your own images: the pipeline of dataflow.yaml with the
     /// camera reading files and, with --goal, your goal images in place of imagine.
     Plan {
-        /// The top-down image of the table (PNG).
-        #[arg(long, value_name = "RGB.png")]
+        /// The top-down image of the table (JPEG, PNG or WebP, read by content; EXIF
+        /// orientation applied).
+        #[arg(long, value_name = "IMAGE")]
         initial: PathBuf,
         /// Its depth image (16-bit PNG, millimetres); without it the table is taken to be
         /// flat and where the default camera sees it.
@@ -126,9 +127,10 @@ enum Command {
         /// camera.json); without it the documented default camera.
         #[arg(long, value_name = "CAMERA.json")]
         intrinsics: Option<PathBuf>,
-        /// Goal images from any generator (PNG, the initial image's size; repeatable); the
-        /// best-matching one is used. Without them the offline generator imagines goals.
-        #[arg(long, value_name = "IMG.png")]
+        /// Goal images from any generator (JPEG, PNG or WebP, the initial image's size;
+        /// repeatable); the best-matching one is used. Without them the offline generator
+        /// imagines goals.
+        #[arg(long, value_name = "IMAGE")]
         goal: Vec<PathBuf>,
         /// Folder for plan.json, report.html, goal.png and summary.txt.
         #[arg(long, value_name = "DIR")]

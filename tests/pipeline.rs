@@ -250,10 +250,13 @@ fn plan_says_what_is_wrong_with_bad_input() {
 
     let not_png = dir.path().join("notes.png");
     std::fs::write(&not_png, "not an image").unwrap();
-    assert_clear_failure(&plan(&not_png, &goal), &["cannot read image", "notes.png"]);
+    assert_clear_failure(
+        &plan(&not_png, &goal),
+        &["notes.png", "not a JPEG, PNG or WebP image"],
+    );
     assert_clear_failure(
         &plan(&dir.path().join("missing.png"), &goal),
-        &["cannot read image", "missing.png"],
+        &["cannot read", "missing.png"],
     );
 
     let small = dir.path().join("small.png");

@@ -7,6 +7,7 @@
 
 pub mod describe;
 pub mod eval;
+pub mod image_file;
 pub mod imagine;
 pub mod layout;
 pub mod mask;

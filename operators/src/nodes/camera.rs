@@ -17,21 +17,13 @@ enum CameraSource {
 
 struct CameraNode(CameraSource);
 
-/// Reads a PNG, saying which file and what is wrong.
+/// Reads a colour image (JPEG, PNG or WebP, by content), saying which file and what is wrong.
 pub fn read_rgb(path: &str) -> Result<image::RgbImage, String> {
-    let img = image::open(path).map_err(|e| format!("cannot read image `{path}`: {e}"))?;
-    Ok(img.to_rgb8())
+    image_file::read_colour(Path::new(path)).map_err(|e| e.to_string())
 }
 
 fn read_depth(path: &str) -> Result<project::Depth, String> {
-    let img = image::open(path).map_err(|e| format!("cannot read depth image `{path}`: {e}"))?;
-    match img {
-        image::DynamicImage::ImageLuma16(d) => Ok(d),
-        other => Err(format!(
-            "depth image `{path}` is {:?}; it must be a 16-bit greyscale PNG in millimetres",
-            other.color()
-        )),
-    }
+    image_file::read_depth(Path::new(path)).map_err(|e| e.to_string())
 }
 
 /// The documented default camera for an image of `w` x `h` pixels: looking straight down
@@ -182,7 +174,12 @@ pub(super) fn register(r: &mut Registry) {
                 Some("any"),
                 "synthetic: dining, fruit, desk, mixed or any",
             ),
-            param("rgb", Text, Some(""), "files: the RGB image (PNG)"),
+            param(
+                "rgb",
+                Text,
+                Some(""),
+                "files: the colour image (JPEG, PNG or WebP, read by content)",
+            ),
             param(
                 "depth",
                 Text,

@@ -191,7 +191,7 @@ pub(super) fn register(r: &mut Registry) {
             param("backend", Text, Some("procedural"), "procedural or files"),
             param("count", Int, Some("4"), "images per batch"),
             param("failure_rate", Float, Some("0.25"), "procedural: share of candidates with a deliberate defect"),
-            param("goals", Text, Some(""), "files: goal images (PNG), comma-separated"),
+            param("goals", Text, Some(""), "files: goal images (JPEG, PNG or WebP), comma-separated"),
         ],
         build: |p| {
             let count = p.i64("count")?;

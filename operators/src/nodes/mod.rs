@@ -12,6 +12,7 @@ pub use arm::bridge_plan;
 pub use camera::{default_camera, read_rgb};
 
 use crate::describe::{Classical, Describer};
+use crate::image_file;
 use crate::imagine::{Imaginer, Procedural, Request};
 use crate::layout::{self, Footprint};
 use crate::mask::Mask;

@@ -1,0 +1,220 @@
+//! `dallebot plan` on the image files users have: JPEG, WebP and PNG of every layout, read
+//! by content; a real photograph; and broken files, which are errors that name the file.
+
+mod common;
+
+use common::*;
+use image::codecs::jpeg::JpegEncoder;
+use image::{DynamicImage, ImageEncoder, ImageFormat, Rgb, Rgba};
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+fn plan(initial: &Path, out: &Path, more: &[&str]) -> Output {
+    let mut args = vec![
+        "plan",
+        "--initial",
+        path_str(initial),
+        "--out",
+        path_str(out),
+    ];
+    args.extend_from_slice(more);
+    dallebot(&args)
+}
+
+fn write_jpeg(img: &image::RgbImage, quality: u8, path: &Path) {
+    let mut bytes = Vec::new();
+    JpegEncoder::new_with_quality(&mut bytes, quality)
+        .write_image(
+            img,
+            img.width(),
+            img.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .unwrap();
+    std::fs::write(path, bytes).unwrap();
+}
+
+fn write_as(img: DynamicImage, format: ImageFormat, path: &Path) {
+    let mut bytes = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut bytes, format).unwrap();
+    std::fs::write(path, bytes.into_inner()).unwrap();
+}
+
+/// The objects a plan found: label and centroid in the initial image.
+fn found(out: &Path) -> Vec<(String, f64, f64)> {
+    let text = std::fs::read_to_string(out.join("plan.json")).expect("plan.json written");
+    let plan: serde_json::Value = serde_json::from_str(&text).unwrap();
+    plan["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| {
+            (
+                o["label"].as_str().unwrap().to_owned(),
+                o["initial_px"]["x"].as_f64().unwrap(),
+                o["initial_px"]["y"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// A desk whose objects the classical perception finds the same in a JPEG of quality 90:
+/// on many scenes JPEG's artefacts change what it finds (a dark knife handle on dark wood,
+/// a fork's tines), which the README lists among its known limits.
+fn scene(dir: &Path) -> PathBuf {
+    let scene = dir.join("scene");
+    let o = dallebot(&[
+        "scene",
+        "--seed",
+        "2",
+        "--kind",
+        "desk",
+        "--out",
+        path_str(&scene),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    scene.join("rgb.png")
+}
+
+#[test]
+fn plan_reads_jpeg_webp_and_every_png_layout_like_the_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = scene(dir.path());
+    let rgb = image::open(&png).unwrap().to_rgb8();
+    let (w, h) = rgb.dimensions();
+
+    let jpeg = dir.path().join("scene.jpg");
+    write_jpeg(&rgb, 90, &jpeg);
+    // Named .png: the format is read from the content.
+    let webp = dir.path().join("scene-webp.png");
+    write_as(
+        DynamicImage::ImageRgb8(rgb.clone()),
+        ImageFormat::WebP,
+        &webp,
+    );
+    let rgba = dir.path().join("scene-rgba.png");
+    let with_alpha = image::RgbaImage::from_fn(w, h, |u, v| {
+        let [r, g, b] = rgb.get_pixel(u, v).0;
+        Rgba([r, g, b, 128 + (u % 128) as u8])
+    });
+    write_as(
+        DynamicImage::ImageRgba8(with_alpha),
+        ImageFormat::Png,
+        &rgba,
+    );
+    let rgb16 = dir.path().join("scene-16bit.png");
+    let deep = image::ImageBuffer::from_fn(w, h, |u, v| {
+        Rgb(rgb.get_pixel(u, v).0.map(|c| c as u16 * 257))
+    });
+    write_as(DynamicImage::ImageRgb16(deep), ImageFormat::Png, &rgb16);
+
+    let reference = dir.path().join("from-png");
+    let o = plan(&png, &reference, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let want = found(&reference);
+    assert!(want.len() >= 3, "{want:?}");
+
+    for (file, tolerance_px) in [(&jpeg, 1.5), (&webp, 0.0), (&rgba, 0.0), (&rgb16, 0.0)] {
+        let out = dir.path().join(format!(
+            "from-{}",
+            file.file_name().unwrap().to_string_lossy()
+        ));
+        let o = plan(file, &out, &[]);
+        assert!(o.status.success(), "{}: {}", file.display(), stderr(&o));
+        let got = found(&out);
+        assert_eq!(
+            got.len(),
+            want.len(),
+            "{}: {got:?} vs {want:?}",
+            file.display()
+        );
+        // Segmentation order may differ: each object is matched to the nearest of its label.
+        for w in &want {
+            let off = got
+                .iter()
+                .filter(|g| g.0 == w.0)
+                .map(|g| (g.1 - w.1).abs().max((g.2 - w.2).abs()))
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                off <= tolerance_px,
+                "{}: {w:?} off by {off} px in {got:?}",
+                file.display()
+            );
+        }
+    }
+}
+
+#[test]
+fn a_real_photo_decodes_as_jpeg_and_as_grey_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let photo = image::open(root().join("tests/data/coffee.png")).unwrap();
+    let jpeg = dir.path().join("coffee.jpg");
+    write_jpeg(&photo.to_rgb8(), 90, &jpeg);
+    let grey = dir.path().join("coffee-grey.png");
+    write_as(
+        DynamicImage::ImageLuma8(photo.to_luma8()),
+        ImageFormat::Png,
+        &grey,
+    );
+    for file in [&jpeg, &grey] {
+        let o = plan(file, &dir.path().join("out"), &[]);
+        // The classical perception is made for top-down tables, not this photo: whatever
+        // it concludes, the file itself was read.
+        let err = stderr(&o);
+        assert!(!err.contains("panicked"), "{err}");
+        for about_the_file in [
+            "cannot read",
+            "not a JPEG, PNG or WebP",
+            "damaged",
+            "is empty",
+        ] {
+            assert!(!err.contains(about_the_file), "{}: {err}", file.display());
+        }
+    }
+}
+
+#[test]
+fn broken_image_files_are_errors_that_name_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let png = scene(dir.path());
+    let out = dir.path().join("out");
+    let rgb = image::open(&png).unwrap().to_rgb8();
+
+    let jpeg = dir.path().join("whole.jpg");
+    write_jpeg(&rgb, 90, &jpeg);
+    let bytes = std::fs::read(&jpeg).unwrap();
+    let cut = dir.path().join("cut.jpg");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let text = dir.path().join("notes.png");
+    std::fs::write(&text, "shopping: milk, coffee\n").unwrap();
+    let empty = dir.path().join("empty.png");
+    std::fs::write(&empty, "").unwrap();
+
+    let exits_2 = |o: &Output, parts: &[&str]| {
+        assert_clear_failure(o, parts);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(o));
+    };
+    exits_2(&plan(&cut, &out, &[]), &["cut.jpg", "cut short"]);
+    exits_2(
+        &plan(&text, &out, &[]),
+        &["notes.png", "not a JPEG, PNG or WebP image", "shopping"],
+    );
+    exits_2(&plan(&empty, &out, &[]), &["empty.png", "is empty"]);
+    // The same for a goal image.
+    exits_2(
+        &plan(&png, &out, &["--goal", path_str(&cut)]),
+        &["cut.jpg", "cut short"],
+    );
+    // Depth stays a 16-bit greyscale PNG in millimetres.
+    for (depth, found) in [(&png, "a colour PNG"), (&jpeg, "a JPEG image")] {
+        exits_2(
+            &plan(&png, &out, &["--depth", path_str(depth)]),
+            &[
+                path_str(depth),
+                found,
+                "16-bit greyscale PNG in millimetres",
+            ],
+        );
+    }
+    assert!(!out.join("plan.json").exists(), "no plan from a failed run");
+}
