@@ -77,6 +77,34 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// The report of a run of `df` that started at `started`, from what was seen of each
+    /// stream in [`Dataflow::streams`] order; every executor reports through this.
+    pub fn new(
+        df: &Dataflow,
+        seen: impl IntoIterator<Item = (StreamDigest, Vec<Message>)>,
+        drops: Vec<(String, u64)>,
+        started: Instant,
+    ) -> RunReport {
+        let streams: Vec<StreamReport> = df
+            .streams()
+            .into_iter()
+            .zip(seen)
+            .map(|(s, (digest, messages))| StreamReport {
+                name: df.stream_name(s),
+                type_name: df.nodes[s.node].spec.outputs[s.output].type_name.to_owned(),
+                digest,
+                messages,
+            })
+            .collect();
+        let digest = run_digest(streams.iter().map(|s| (s.name.as_str(), &s.digest)));
+        RunReport {
+            streams,
+            digest,
+            drops,
+            elapsed: started.elapsed(),
+        }
+    }
+
     pub fn messages(&self) -> u64 {
         self.streams.iter().map(|s| s.digest.messages).sum()
     }
@@ -508,24 +536,12 @@ pub fn run(
             RunError::Many(errors)
         });
     }
-    let mut streams = Vec::new();
-    for (node, outputs) in df.nodes.iter().zip(per_node) {
-        for (o, (digest, messages)) in outputs.into_iter().enumerate() {
-            streams.push(StreamReport {
-                name: node.stream(o),
-                type_name: node.spec.outputs[o].type_name.to_owned(),
-                digest,
-                messages,
-            });
-        }
-    }
-    let digest = run_digest(streams.iter().map(|s| (s.name.as_str(), &s.digest)));
-    Ok(RunReport {
-        streams,
-        digest,
+    Ok(RunReport::new(
+        df,
+        per_node.into_iter().flatten(),
         drops,
-        elapsed: started.elapsed(),
-    })
+        started,
+    ))
 }
 
 /// Runs node `index` of `df` on this thread, reading `inputs` and writing to `sinks`: the

@@ -415,34 +415,8 @@ fn real_main() -> Result<ExitCode> {
             launch,
             node,
         } => {
-            let text = std::fs::read_to_string(&descriptor)
-                .with_context(|| format!("reading {}", descriptor.display()))?;
-            let launch: process::Launch = serde_json::from_str(
-                &std::fs::read_to_string(&launch)
-                    .with_context(|| format!("reading {}", launch.display()))?,
-            )?;
-            let mut df = Dataflow::from_text(
-                &descriptor.display().to_string(),
-                &text,
-                &dallebot::registry(),
-                &overrides(&launch.overrides)?,
-            )?;
-            df.seed = launch.seed;
-            df.name = launch.name.clone();
-            match process::node_main(&df, &launch, &node) {
-                Ok(drops) => println!(
-                    "{}done {}",
-                    process::CONTROL,
-                    serde_json::to_string(&drops)?
-                ),
-                Err(e) => {
-                    println!(
-                        "{}failed {}",
-                        process::CONTROL,
-                        e.to_string().replace('\n', " / ")
-                    );
-                    return Ok(ExitCode::from(1));
-                }
+            if !process::node_process(&descriptor, &launch, &node) {
+                return Ok(ExitCode::from(1));
             }
         }
         Command::Daemon {

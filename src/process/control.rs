@@ -1,0 +1,233 @@
+//! The control protocol of a run: what a launcher and its node processes say to each
+//! other (over the node's stdin and stdout), and what the coordinator and the daemons say
+//! (over zenoh). One message type per direction, every message in an [`Envelope`] that
+//! carries the protocol version, the run and the sender, encoded and checked here only.
+
+use super::{Launch, setup_err};
+use crate::executor::RunError;
+use dallebot_shm::net::Net;
+use dallebot_shm::zenoh::{self, Wait};
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+/// Bumped whenever a message changes; both ends must speak the same.
+pub const PROTOCOL: u32 = 1;
+
+/// Lines on a node process's stdout that start with this are for its launcher; any other
+/// line is the node's own output.
+const LINE_PREFIX: &str = "@@dallebot ";
+
+/// From a launcher to a node process.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ToNode {
+    /// Every node of the run is ready: begin.
+    Start,
+    /// End the sources now; the graph drains.
+    Stop,
+}
+
+/// From a node process to its launcher.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FromNode {
+    /// Its ports exist and its subscribers are connected: nothing sent from now on is lost.
+    Ready,
+    /// It ended; `(node.input, dropped)` for lossy inputs that dropped messages.
+    Done { drops: Vec<(String, u64)> },
+    /// It failed, and why.
+    Failed { error: String },
+}
+
+/// From the coordinator to a machine's daemon.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ToDaemon {
+    /// Launch this machine's nodes of the run and report when they are ready.
+    Deploy {
+        launch: Box<Launch>,
+        descriptor: String,
+    },
+    Start,
+    Stop,
+    Abort,
+}
+
+/// From a daemon to the coordinator, about one run.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FromDaemon {
+    Ready,
+    Finished { drops: Vec<(String, u64)> },
+    Failed { error: String },
+}
+
+/// A message with who sent it, for which run, in which protocol version.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Envelope<T> {
+    pub protocol: u32,
+    pub run: String,
+    pub sender: String,
+    pub body: T,
+}
+
+/// A control message that cannot be taken.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum ProtocolError {
+    #[error("a malformed control message: {0}")]
+    Malformed(String),
+    #[error(
+        "control protocol {got} from `{sender}`, this is {PROTOCOL}: run the same dallebot version everywhere"
+    )]
+    Version { got: u32, sender: String },
+}
+
+impl<T: Serialize + DeserializeOwned> Envelope<T> {
+    pub fn new(run: &str, sender: &str, body: T) -> Envelope<T> {
+        Envelope {
+            protocol: PROTOCOL,
+            run: run.to_owned(),
+            sender: sender.to_owned(),
+            body,
+        }
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        serde_json::to_vec(self).expect("control messages serialise")
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Envelope<T>, ProtocolError> {
+        // The version first: a newer peer's messages may not parse as ours at all.
+        #[derive(Deserialize)]
+        struct Version {
+            protocol: u32,
+            #[serde(default)]
+            sender: String,
+        }
+        let v: Version =
+            serde_json::from_slice(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))?;
+        if v.protocol != PROTOCOL {
+            return Err(ProtocolError::Version {
+                got: v.protocol,
+                sender: v.sender,
+            });
+        }
+        serde_json::from_slice(bytes).map_err(|e| ProtocolError::Malformed(e.to_string()))
+    }
+
+    /// One line of a process's stdin or stdout (no newline).
+    pub fn to_line(&self) -> String {
+        format!(
+            "{LINE_PREFIX}{}",
+            serde_json::to_string(self).expect("control messages serialise")
+        )
+    }
+
+    /// `None` for a line that is not a control line (a node's own output).
+    pub fn from_line(line: &str) -> Option<Result<Envelope<T>, ProtocolError>> {
+        line.strip_prefix(LINE_PREFIX)
+            .map(|json| Envelope::from_bytes(json.as_bytes()))
+    }
+}
+
+/// Sends `message` on zenoh key `key`, waiting for room rather than dropping it.
+pub(super) fn send<T: Serialize + DeserializeOwned>(
+    net: &Net,
+    key: &str,
+    message: &Envelope<T>,
+) -> Result<(), RunError> {
+    net.session()
+        .put(key.to_owned(), message.to_bytes())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| setup_err(format!("zenoh: cannot send to `{key}`: {e}")))
+}
+
+/// Where a daemon listens for commands.
+pub fn daemon_commands_key(machine: &str) -> String {
+    format!("dallebot-ctl/{machine}")
+}
+
+/// Where a daemon reports on `run`; the coordinator follows `dallebot-status/<run>/*`.
+pub fn daemon_status_key(run: &str, machine: &str) -> String {
+    format!("dallebot-status/{run}/{machine}")
+}
+
+/// The liveliness token a daemon holds while it runs; it names the dallebot version.
+pub fn daemon_token(machine: &str) -> String {
+    format!("dallebot-daemon/{machine}/{}", super::VERSION)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_message_round_trips_through_its_encoding() {
+        for body in [
+            FromNode::Ready,
+            FromNode::Done {
+                drops: vec![("a.in".into(), 3)],
+            },
+            FromNode::Failed {
+                error: "line one\nline two".into(),
+            },
+        ] {
+            let e = Envelope::new("r1", "camera", body);
+            let line = e.to_line();
+            assert!(!line.contains('\n'), "one line: {line}");
+            assert_eq!(Envelope::from_line(&line), Some(Ok(e)));
+        }
+        for body in [ToNode::Start, ToNode::Stop] {
+            let e = Envelope::new("r1", "launcher", body);
+            assert_eq!(Envelope::from_line(&e.to_line()), Some(Ok(e)));
+        }
+        let deploy = ToDaemon::Deploy {
+            launch: Box::default(),
+            descriptor: "nodes: []".into(),
+        };
+        for body in [deploy, ToDaemon::Start, ToDaemon::Stop, ToDaemon::Abort] {
+            let e = Envelope::new("r1", "coordinator", body);
+            assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
+        }
+        let e = Envelope::new("r1", "arm-pc", FromDaemon::Finished { drops: vec![] });
+        assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
+    }
+
+    #[test]
+    fn a_nodes_own_output_is_not_a_control_line() {
+        assert_eq!(Envelope::<FromNode>::from_line("plan: 6 steps"), None);
+        assert_eq!(Envelope::<FromNode>::from_line(""), None);
+    }
+
+    #[test]
+    fn other_versions_and_garbage_are_refused_with_a_reason() {
+        let other = format!(
+            r#"{LINE_PREFIX}{{"protocol":{},"run":"r","sender":"old","body":{{"kind":"ready"}}}}"#,
+            PROTOCOL + 1
+        );
+        assert_eq!(
+            Envelope::<FromNode>::from_line(&other),
+            Some(Err(ProtocolError::Version {
+                got: PROTOCOL + 1,
+                sender: "old".into()
+            }))
+        );
+        for bad in [
+            "{",
+            r#"{"protocol":1}"#,
+            r#"{"protocol":1,"run":"r","sender":"s","body":{"kind":"launch_missiles"}}"#,
+        ] {
+            assert!(
+                matches!(
+                    Envelope::<FromNode>::from_bytes(bad.as_bytes()),
+                    Err(ProtocolError::Malformed(_))
+                ),
+                "{bad}"
+            );
+        }
+        // A node's message is not a daemon's command.
+        let node = Envelope::new("r", "n", FromNode::Ready).to_bytes();
+        assert!(Envelope::<ToDaemon>::from_bytes(&node).is_err());
+    }
+}

@@ -1,0 +1,249 @@
+//! `dallebot node-process`: one node of a run in a process of its own, its ports in shared
+//! memory or on zenoh, told by its launcher when to start and stop.
+
+use super::control::{Envelope, FromNode, ToNode};
+use super::ends::{Ends, Incoming, incoming, to_event};
+use super::launch::client_config;
+use super::placement::{domain_id, presence_pattern, stream_key};
+use super::{Launch, POLL, READY_TIMEOUT, setup_err};
+use crate::dataflow::{Dataflow, Input, StreamRef};
+use crate::descriptor::QueueMode;
+use crate::executor::{self, Event, RunError, Sink};
+use crossbeam_channel::Receiver;
+use dallebot_shm::ipc::Domain;
+use dallebot_shm::net::Net;
+use dallebot_shm::wire::WireEvent;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// The whole node process: reads the descriptor and launch files, runs the node and tells
+/// the launcher how it ended. Returns whether it succeeded.
+pub fn node_process(descriptor: &Path, launch: &Path, node_id: &str) -> bool {
+    let ran = load(descriptor, launch).and_then(|(df, launch)| {
+        let drops = node_main(&df, &launch, node_id)?;
+        Ok((launch.run, drops))
+    });
+    let (run, said) = match ran {
+        Ok((run, drops)) => (run, FromNode::Done { drops }),
+        // The run id is in the launch file; a launcher hears its node's lines whatever the
+        // envelope's run says.
+        Err(e) => (
+            String::new(),
+            FromNode::Failed {
+                error: e.to_string(),
+            },
+        ),
+    };
+    let ok = matches!(said, FromNode::Done { .. });
+    println!("{}", Envelope::new(&run, node_id, said).to_line());
+    ok
+}
+
+fn load(descriptor: &Path, launch: &Path) -> Result<(Dataflow, Launch), RunError> {
+    let read = |p: &Path| {
+        std::fs::read_to_string(p).map_err(|e| setup_err(format!("reading {}: {e}", p.display())))
+    };
+    let launch: Launch = serde_json::from_str(&read(launch)?)
+        .map_err(|e| setup_err(format!("{}: {e}", launch.display())))?;
+    let df = launch.dataflow(&descriptor.display().to_string(), &read(descriptor)?)?;
+    Ok((df, launch))
+}
+
+/// Runs one node: opens its ports, says it is ready, waits for the start and runs it to
+/// its end. Returns the lossy inputs' drops.
+pub fn node_main(
+    df: &Dataflow,
+    launch: &Launch,
+    node_id: &str,
+) -> Result<Vec<(String, u64)>, RunError> {
+    let index = df
+        .node_index(node_id)
+        .ok_or_else(|| setup_err(format!("no node `{node_id}` in the descriptor")))?;
+    let here = launch.placement.machine(df, index);
+    let domain = Domain::open(&domain_id(&launch.run, here), node_id).map_err(setup_err)?;
+    let net = if needs_net(df, launch, index) {
+        let config = client_config(&launch.router, launch.tls.as_ref());
+        Some(Net::open(&config).map_err(setup_err)?)
+    } else {
+        None
+    };
+    let ends = Ends {
+        df,
+        place: &launch.placement,
+        run: &launch.run,
+        domain: &domain,
+        net: net.as_ref(),
+    };
+    let (sinks, remote) = open_outputs(&ends, index)?;
+    let inputs = df.nodes[index]
+        .inputs
+        .iter()
+        .map(|input| open_input(&ends, node_id, here, input).map(Some))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Remote subscribers announce themselves once subscribed: wait for all of them.
+    if let Some(net) = &net {
+        for (pattern, n) in &remote {
+            net.wait_alive(pattern, *n, READY_TIMEOUT)
+                .map_err(setup_err)?;
+        }
+    }
+    println!(
+        "{}",
+        Envelope::new(&launch.run, node_id, FromNode::Ready).to_line()
+    );
+    wait_for_start()?;
+    let started = Instant::now();
+    let stop = watch_for_stop(node_id);
+    let result = executor::run_node(
+        df,
+        index,
+        inputs,
+        sinks,
+        (!launch.fast).then_some(started),
+        &stop,
+    );
+    // Let zenoh deliver what was put before the session closes.
+    drop(net);
+    result
+}
+
+/// Whether node `index` has a stream to or from another machine.
+fn needs_net(df: &Dataflow, launch: &Launch, index: usize) -> bool {
+    let place = &launch.placement;
+    let here = place.machine(df, index);
+    let node = &df.nodes[index];
+    (0..node.spec.outputs.len()).any(|output| {
+        place.remote_consumers(
+            df,
+            StreamRef {
+                node: index,
+                output,
+            },
+        ) > 0
+    }) || node
+        .inputs
+        .iter()
+        .any(|i| place.machine(df, i.from.node) != here)
+}
+
+/// The node's publishers: shared memory for consumers on this machine, zenoh for those on
+/// others. Also returns, per remote stream, the presence pattern and how many remote
+/// subscribers to wait for.
+#[allow(clippy::type_complexity)]
+fn open_outputs(
+    ends: &Ends<'_>,
+    index: usize,
+) -> Result<(Vec<Vec<Sink>>, Vec<(String, usize)>), RunError> {
+    let (df, place) = (ends.df, ends.place);
+    let mut sinks = Vec::new();
+    let mut remote = Vec::new();
+    for output in 0..df.nodes[index].spec.outputs.len() {
+        let s = StreamRef {
+            node: index,
+            output,
+        };
+        let mut out = Vec::new();
+        if place.local_consumers(df, s) > 0 {
+            let p = ends
+                .domain
+                .publisher(&stream_key(df, s), place.shape(df, s))
+                .map_err(setup_err)?;
+            out.push(Sink::Shm(Arc::new(p)));
+        }
+        let n = place.remote_consumers(df, s);
+        if n > 0 {
+            let net = ends.net.expect("opened for remote streams");
+            let p = net.publisher(&stream_key(df, s)).map_err(setup_err)?;
+            out.push(Sink::Net(Arc::new(p)));
+            remote.push((presence_pattern(ends.run, df, s), n));
+        }
+        sinks.push(out);
+    }
+    Ok((sinks, remote))
+}
+
+/// Subscribes `input` and forwards its events to the node through a queue of the input's
+/// depth (unbounded for feedback and lossy inputs) from a thread of its own.
+fn open_input(
+    ends: &Ends<'_>,
+    node_id: &str,
+    here: Option<&str>,
+    input: &Input,
+) -> Result<Receiver<Event>, RunError> {
+    let who = format!("{node_id}-{}", input.name);
+    let sub = incoming(ends, input.from, here, &who)?;
+    if let Incoming::Shm(s) = &sub {
+        s.connect(READY_TIMEOUT).map_err(setup_err)?;
+    }
+    let (tx, rx) = if input.feedback.is_some() || input.mode == QueueMode::Lossy {
+        crossbeam_channel::unbounded()
+    } else {
+        crossbeam_channel::bounded(input.depth)
+    };
+    let what = format!("node `{node_id}`, input `{}`", input.name);
+    std::thread::spawn(move || {
+        loop {
+            match sub.recv_timeout(POLL) {
+                Ok(Some(ev)) => {
+                    let end = ev == WireEvent::End;
+                    // The node has ended (or failed) when nobody receives any more.
+                    if tx.send(to_event(ev)).is_err() || end {
+                        return;
+                    }
+                }
+                Ok(None) => {}
+                // Dropping `tx` without an end tells the node its upstream is gone.
+                Err(e) => {
+                    eprintln!("{what}: {e}");
+                    return;
+                }
+            }
+        }
+    });
+    Ok(rx)
+}
+
+/// The next line from the launcher must be the start.
+fn wait_for_start() -> Result<(), RunError> {
+    let mut line = String::new();
+    std::io::stdin().read_line(&mut line).map_err(setup_err)?;
+    match Envelope::<ToNode>::from_line(line.trim_end()) {
+        Some(Ok(Envelope {
+            body: ToNode::Start,
+            ..
+        })) => Ok(()),
+        Some(Err(e)) => Err(setup_err(e)),
+        _ => Err(setup_err(format!(
+            "expected the start from the launcher, got `{}`",
+            line.trim()
+        ))),
+    }
+}
+
+/// A flag set when the launcher says stop; the process exits when the launcher goes away.
+fn watch_for_stop(node_id: &str) -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let stopper = stop.clone();
+    let id = node_id.to_owned();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+            if let Some(Ok(Envelope {
+                body: ToNode::Stop, ..
+            })) = Envelope::from_line(line.trim_end())
+            {
+                stopper.store(true, Ordering::Relaxed);
+            }
+            line.clear();
+        }
+        // The launcher is gone (its daemon died or was killed): nobody is left to report
+        // to, and no node may outlive its run.
+        eprintln!("node `{id}`: its launcher went away; exiting");
+        // Exit now: zenoh's exit handlers would wait for a router that is gone.
+        // SAFETY: _exit only ends the process.
+        unsafe { libc::_exit(3) };
+    });
+    stop
+}
