@@ -57,6 +57,19 @@ pub fn run_recorded(
     record_with(df, path, record, |tap| executor::run(df, options, tap))
 }
 
+/// Runs `df` with `run` (any executor, given a tap), recording every stream to `record`
+/// when a path is given.
+pub fn run_maybe_recorded(
+    df: &Dataflow,
+    record: Option<&Path>,
+    run: impl FnOnce(Option<Box<dyn executor::Tap>>) -> Result<RunReport, RunError>,
+) -> Result<RunReport, RecordedRunError> {
+    match record {
+        Some(path) => record_with(df, path, RecordOptions::default(), run),
+        None => Ok(run(None)?),
+    }
+}
+
 /// Records to `path` whatever `run` (any executor, given the recorder's tap) produces.
 pub fn record_with(
     df: &Dataflow,

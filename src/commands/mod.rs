@@ -1,0 +1,78 @@
+//! The subcommands of `dallebot`, one module each; `main` only parses and dispatches.
+
+pub mod dataflow;
+pub mod figures;
+pub mod plan;
+pub mod processes;
+pub mod recording;
+pub mod run;
+
+use anyhow::Result;
+use dallebot::dataflow::{Dataflow, Override};
+use dallebot::diagnostic::Diagnostics;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+pub fn overrides(set: &[String]) -> Result<Vec<Override>, Diagnostics> {
+    let mut out = Vec::new();
+    let mut errors = Vec::new();
+    for s in set {
+        match Override::parse(s) {
+            Ok(o) => out.push(o),
+            Err(d) => errors.push(*d),
+        }
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(Diagnostics(errors))
+    }
+}
+
+pub fn load(file: &Path, set: &[String]) -> Result<Dataflow> {
+    let registry = dallebot::registry();
+    let overrides = overrides(set)?;
+    Ok(Dataflow::load(file, &registry, &overrides)?)
+}
+
+pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // Without a handler Ctrl-C still ends the process; with one the graph drains first.
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("\nstopping: sources end now, the graph drains (Ctrl-C again to abort)");
+    });
+    stop
+}
+
+/// TLS for zenoh between machines (all three files, PEM).
+#[derive(clap::Args)]
+pub struct TlsArgs {
+    /// The certificate authority that signed every machine's certificate.
+    #[arg(long, requires_all = ["tls_cert", "tls_key"])]
+    tls_ca: Option<PathBuf>,
+    /// This machine's certificate.
+    #[arg(long)]
+    tls_cert: Option<PathBuf>,
+    /// This machine's private key.
+    #[arg(long)]
+    tls_key: Option<PathBuf>,
+    /// Require certificates from both ends (mutual TLS).
+    #[arg(long, requires = "tls_ca")]
+    mtls: bool,
+}
+
+impl TlsArgs {
+    pub fn paths(&self) -> Option<dallebot::process::TlsPaths> {
+        Some(dallebot::process::TlsPaths {
+            ca: self.tls_ca.clone()?,
+            cert: self.tls_cert.clone()?,
+            key: self.tls_key.clone()?,
+            mutual: self.mtls,
+        })
+    }
+}

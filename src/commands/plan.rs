@@ -1,0 +1,105 @@
+//! `dallebot plan`: the embedded pipeline on a user's own images.
+
+use super::{overrides, stop_on_ctrl_c};
+use anyhow::{Context, Result};
+use dallebot::dataflow::Dataflow;
+use dallebot::executor::{self, RunOptions};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct PlanArgs {
+    /// The top-down image of the table (JPEG, PNG or WebP, read by content; EXIF
+    /// orientation applied).
+    #[arg(long, value_name = "IMAGE")]
+    initial: PathBuf,
+    /// Its depth image (16-bit PNG, millimetres); without it the table is taken to be
+    /// flat and where the default camera sees it.
+    #[arg(long, value_name = "DEPTH.png")]
+    depth: Option<PathBuf>,
+    /// The camera (intrinsics and camera-to-table pose, as `dallebot scene` writes
+    /// camera.json); without it the documented default camera.
+    #[arg(long, value_name = "CAMERA.json")]
+    intrinsics: Option<PathBuf>,
+    /// Goal images from any generator (JPEG, PNG or WebP, the initial image's size;
+    /// repeatable); the best-matching one is used. Without them the offline generator
+    /// imagines goals.
+    #[arg(long, value_name = "IMAGE")]
+    goal: Vec<PathBuf>,
+    /// Folder for plan.json, report.html, goal.png and summary.txt.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Record every stream to this MCAP file.
+    #[arg(long, value_name = "OUT.mcap")]
+    record: Option<PathBuf>,
+    /// Override a pipeline parameter: `node.param=value` (repeatable).
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    set: Vec<String>,
+}
+
+pub fn plan(args: PlanArgs) -> Result<()> {
+    let mut all = plan_overrides(&args)?;
+    all.extend(args.set.iter().cloned());
+    let mut df = Dataflow::from_text(
+        "dataflow.yaml (embedded)",
+        dallebot::PIPELINE,
+        &dallebot::registry(),
+        &overrides(&all)?,
+    )?;
+    df.name = "dallebot-plan".into();
+    let options = RunOptions {
+        pace: false,
+        progress: std::io::stderr().is_terminal(),
+        stop: Some(stop_on_ctrl_c()),
+        ..RunOptions::default()
+    };
+    dallebot::run_maybe_recorded(&df, args.record.as_deref(), |tap| {
+        executor::run(&df, options, tap)
+    })
+    .with_context(|| format!("planning for {}", args.initial.display()))?;
+    print!(
+        "{}",
+        std::fs::read_to_string(args.out.join("summary.txt")).unwrap_or_default()
+    );
+    eprintln!(
+        "wrote {0}/plan.json and {0}/report.html",
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// The `--set` overrides that point the embedded pipeline at a user's files.
+fn plan_overrides(args: &PlanArgs) -> Result<Vec<String>> {
+    // Parameters hold text; the goal list is comma-separated, so a comma in a path would
+    // split it.
+    let text = |flag: &str, p: &Path| -> Result<String> {
+        let s = p
+            .to_str()
+            .with_context(|| format!("{flag} {}: not UTF-8", p.display()))?;
+        if s.contains(',') {
+            anyhow::bail!("{flag} {s}: paths with a comma are not supported; rename the file");
+        }
+        Ok(s.to_owned())
+    };
+    let mut set = vec![
+        "camera.backend=files".to_owned(),
+        format!("camera.rgb={}", text("--initial", &args.initial)?),
+        format!("report.out={}", text("--out", &args.out)?),
+    ];
+    if let Some(d) = &args.depth {
+        set.push(format!("camera.depth={}", text("--depth", d)?));
+    }
+    if let Some(c) = &args.intrinsics {
+        set.push(format!("camera.camera={}", text("--intrinsics", c)?));
+    }
+    if !args.goal.is_empty() {
+        let goals: Vec<String> = args
+            .goal
+            .iter()
+            .map(|g| text("--goal", g))
+            .collect::<Result<_>>()?;
+        set.push("imagine.backend=files".to_owned());
+        set.push(format!("imagine.goals={}", goals.join(",")));
+    }
+    Ok(set)
+}

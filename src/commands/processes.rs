@@ -1,0 +1,81 @@
+//! The processes of a run on several machines: `dallebot daemon` and the hidden
+//! `dallebot node-process` that launchers start.
+
+use super::{TlsArgs, load, stop_on_ctrl_c};
+use anyhow::{Context, Result};
+use dallebot::process;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct DaemonArgs {
+    /// This machine's name, as the descriptor's `machines` list says it.
+    #[arg(long)]
+    machine: String,
+    /// Take this machine's endpoints (to listen on) and the others' (to connect to)
+    /// from a descriptor's `machines`.
+    #[arg(long)]
+    descriptor: Option<PathBuf>,
+    /// Endpoints to listen on, e.g. `tcp/192.168.1.20:7447` (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Other machines' endpoints (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    #[command(flatten)]
+    tls: TlsArgs,
+}
+
+pub fn daemon(args: DaemonArgs) -> Result<()> {
+    let DaemonArgs {
+        machine,
+        descriptor,
+        mut listen,
+        mut connect,
+        tls,
+    } = args;
+    if let Some(file) = descriptor {
+        let df = load(&file, &[])?;
+        let Some(me) = df.machines.iter().find(|m| m.name == machine) else {
+            let names: Vec<&str> = df.machines.iter().map(|m| m.name.as_str()).collect();
+            anyhow::bail!(
+                "{}: no machine `{machine}` (machines: {})",
+                file.display(),
+                names.join(", ")
+            );
+        };
+        listen.extend(me.endpoints.iter().cloned());
+        for m in df.machines.iter().filter(|m| m.name != machine) {
+            connect.extend(m.endpoints.iter().cloned());
+        }
+    }
+    if listen.is_empty() {
+        anyhow::bail!(
+            "no endpoint to listen on: pass --listen tcp/ADDRESS:PORT or --descriptor FILE"
+        );
+    }
+    let exe = std::env::current_exe().context("locating the dallebot executable")?;
+    process::daemon(
+        &machine,
+        listen,
+        connect,
+        tls.paths(),
+        exe,
+        stop_on_ctrl_c(),
+    )?;
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct NodeProcessArgs {
+    #[arg(long)]
+    descriptor: PathBuf,
+    #[arg(long)]
+    launch: PathBuf,
+    #[arg(long)]
+    node: String,
+}
+
+/// Whether the node ran to its end (it has told its launcher either way).
+pub fn node_process(args: NodeProcessArgs) -> bool {
+    process::node_process(&args.descriptor, &args.launch, &args.node)
+}

@@ -1,0 +1,82 @@
+//! The recordings' commands: `dallebot replay` and `dallebot inspect`.
+
+use super::overrides;
+use anyhow::{Context, Result};
+use dallebot::inspect;
+use dallebot::record::Recording;
+use dallebot::replay::{self, ReplayOptions};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    recording: PathBuf,
+    /// Nodes whose outputs come from the recording (comma-separated).
+    #[arg(long, value_delimiter = ',', value_name = "NODE,...")]
+    replace: Vec<String>,
+    /// Override a node parameter: `node.param=value` (repeatable).
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    set: Vec<String>,
+    /// Compare every stream with the recording; exit 1 at the first divergence.
+    #[arg(long)]
+    check: bool,
+}
+
+pub fn replay(args: ReplayArgs) -> Result<ExitCode> {
+    let ReplayArgs {
+        recording,
+        replace,
+        set,
+        check,
+    } = args;
+    let registry = dallebot::registry();
+    let rec = Recording::open(&recording)?;
+    let options = ReplayOptions {
+        replace,
+        overrides: overrides(&set)?,
+        for_check: check,
+        progress: std::io::stderr().is_terminal(),
+        ..ReplayOptions::default()
+    };
+    let (df, report) = replay::replay(&rec, &registry, &options)
+        .with_context(|| format!("replaying {}", recording.display()))?;
+    eprintln!(
+        "replayed {}: {}",
+        recording.display(),
+        report.summary_line()
+    );
+    if check {
+        match replay::compare(&rec, &df, &report, &registry, None) {
+            None => println!(
+                "check passed: all {} streams equal the recording ({} messages)",
+                report.streams.len(),
+                report.messages()
+            ),
+            Some(d) => {
+                println!("check FAILED: {d}");
+                return Ok(ExitCode::from(1));
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args)]
+pub struct InspectArgs {
+    recording: PathBuf,
+    /// Machine-readable output.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn inspect(args: InspectArgs) -> Result<()> {
+    let rec = Recording::open(&args.recording)?;
+    let info = inspect::inspect(&rec);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&info)?);
+    } else {
+        print!("{info}");
+    }
+    Ok(())
+}

@@ -1,0 +1,88 @@
+//! `dallebot run`: a dataflow to its end, in-process or as processes, maybe recorded.
+
+use super::{TlsArgs, load, stop_on_ctrl_c};
+use anyhow::{Context, Result};
+use clap::ValueEnum;
+use dallebot::executor::{self, RunOptions};
+use dallebot::process::{self, ProcessOptions};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    file: PathBuf,
+    /// Record every stream to this MCAP file.
+    #[arg(long, value_name = "OUT.mcap")]
+    record: Option<PathBuf>,
+    /// Override the descriptor's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override a node parameter: `node.param=value` (repeatable).
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    set: Vec<String>,
+    /// Tick timers as fast as possible instead of by the wall clock (same results).
+    #[arg(long)]
+    fast: bool,
+    /// Inject random sleeps and yields (seeded) to shake out timing dependence.
+    #[arg(long, value_name = "SEED", hide = true)]
+    chaos: Option<u64>,
+    /// `in-process`: every node a thread of this process; `processes`: one process per
+    /// node. Default: processes when the descriptor names several machines.
+    #[arg(long, value_enum)]
+    executor: Option<Executor>,
+    /// With several machines: the one this command runs on (default: the first).
+    #[arg(long)]
+    machine: Option<String>,
+    #[command(flatten)]
+    tls: TlsArgs,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Executor {
+    InProcess,
+    Processes,
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let mut df = load(&args.file, &args.set)?;
+    if let Some(seed) = args.seed {
+        df.seed = seed;
+    }
+    let stop = stop_on_ctrl_c();
+    let executor = args.executor.unwrap_or(if df.machines.len() > 1 {
+        Executor::Processes
+    } else {
+        Executor::InProcess
+    });
+    let record = args.record.as_deref();
+    let report = if executor == Executor::Processes {
+        let options = ProcessOptions {
+            exe: std::env::current_exe().context("locating the dallebot executable")?,
+            pace: !args.fast,
+            collect: false,
+            stop: Some(stop),
+            machine: args.machine,
+            tls: args.tls.paths(),
+        };
+        dallebot::run_maybe_recorded(&df, record, |tap| process::run(&df, options, tap))
+    } else {
+        let options = RunOptions {
+            pace: !args.fast,
+            chaos: args.chaos,
+            progress: std::io::stderr().is_terminal(),
+            stop: Some(stop),
+            ..RunOptions::default()
+        };
+        dallebot::run_maybe_recorded(&df, record, |tap| executor::run(&df, options, tap))
+    }
+    .with_context(|| format!("running {}", args.file.display()))?;
+    let mut line = format!("ran {}: {}", args.file.display(), report.summary_line());
+    if let Some(path) = record {
+        line.push_str(&format!("; recorded to {}", path.display()));
+    }
+    eprintln!("{line}");
+    for (input, n) in &report.drops {
+        eprintln!("  lossy input {input} dropped {n} messages");
+    }
+    Ok(())
+}
