@@ -1,0 +1,472 @@
+//! Validation of a parsed descriptor into a [`Dataflow`]: machines, nodes and operators,
+//! sources, inputs, parameters, shared memory and loops, each a method of the validator.
+
+use super::{Dataflow, Machine, Node, Override, ShmSettings, Source, parse_size};
+use crate::descriptor::{Descriptor, Located, NodeSpec, SourceSpec};
+use crate::diagnostic::{Diagnostic, Diagnostics, Location, nearest};
+use dallebot_node::{OperatorSpec, Params, Registry};
+use std::collections::BTreeMap;
+
+mod inputs;
+mod loops;
+
+/// Resolves and checks a parsed descriptor; every problem is reported, not just the first.
+pub(super) fn validate(
+    file: &str,
+    default_name: &str,
+    d: &Descriptor,
+    descriptor_text: String,
+    registry: &Registry,
+    overrides: &[Override],
+) -> Result<Dataflow, Diagnostics> {
+    let mut v = Validator {
+        file,
+        d,
+        registry,
+        overrides,
+        errors: Vec::new(),
+        ids: BTreeMap::new(),
+        specs: Vec::new(),
+    };
+    let machines = v.machines();
+    v.ids_and_operators(&machines);
+    let mut nodes = Vec::new();
+    for (i, n) in d.nodes.iter().enumerate() {
+        let Some(spec) = v.specs[i] else { continue };
+        let id = n.id.value.as_str();
+        let source = v.source(n, id, spec);
+        let inputs = v.inputs(n, id, spec);
+        if n.source.is_none() {
+            v.connected(n, id, spec, &inputs);
+        }
+        let params = v.params(n, id, spec);
+        nodes.push(Node {
+            id: id.to_owned(),
+            spec: spec.clone(),
+            params,
+            source,
+            inputs,
+            machine: n.machine.as_ref().map(|m| m.value.clone()),
+        });
+    }
+    v.override_nodes();
+    let shm = v.shm();
+    if v.errors.is_empty() {
+        v.loops(&nodes);
+    }
+    if !v.errors.is_empty() {
+        return Err(Diagnostics(v.errors));
+    }
+    let name = d
+        .name
+        .as_ref()
+        .map(|n| n.value.clone())
+        .unwrap_or_else(|| default_name.to_owned());
+    Ok(Dataflow {
+        name,
+        seed: d.seed.as_ref().map(|s| s.value).unwrap_or(0),
+        nodes,
+        machines,
+        descriptor_text,
+        overrides: overrides.to_vec(),
+        shm,
+    })
+}
+
+/// Collects what is wrong with a descriptor, section by section.
+struct Validator<'a> {
+    file: &'a str,
+    d: &'a Descriptor,
+    registry: &'a Registry,
+    overrides: &'a [Override],
+    errors: Vec<Diagnostic>,
+    /// Node id -> index, for the first node of each id.
+    ids: BTreeMap<&'a str, usize>,
+    /// Each node's operator, `None` where it is unknown.
+    specs: Vec<Option<&'a OperatorSpec>>,
+}
+
+impl<'a> Validator<'a> {
+    fn at<T>(&self, v: &Located<T>) -> Location {
+        v.at(self.file)
+    }
+
+    fn push(&mut self, d: Diagnostic) {
+        self.errors.push(d);
+    }
+
+    /// The machines, each name once, every endpoint well-formed.
+    fn machines(&mut self) -> Vec<Machine> {
+        let d = self.d;
+        let mut machines: Vec<Machine> = Vec::new();
+        for m in &d.machines {
+            if machines.iter().any(|x| x.name == m.name.value) {
+                self.push(
+                    Diagnostic::new(
+                        self.at(&m.name),
+                        format!("machine `{}` is declared twice", m.name.value),
+                    )
+                    .field("machines.name")
+                    .help("give each machine a unique name"),
+                );
+                continue;
+            }
+            for e in &m.endpoints {
+                if let Err(why) = check_endpoint(&e.value) {
+                    self.push(
+                        Diagnostic::new(self.at(e), format!("bad endpoint `{}`: {why}", e.value))
+                            .field(format!("machines.{}.endpoints", m.name.value)),
+                    );
+                }
+            }
+            machines.push(Machine {
+                name: m.name.value.clone(),
+                endpoints: m.endpoints.iter().map(|e| e.value.clone()).collect(),
+            });
+        }
+        machines
+    }
+
+    /// Node ids and operators first: inputs refer to other nodes' outputs.
+    fn ids_and_operators(&mut self, machines: &[Machine]) {
+        let d = self.d;
+        for (i, n) in d.nodes.iter().enumerate() {
+            let id = &n.id.value;
+            if id.is_empty() || id.contains(['/', '.', ' ']) {
+                self.push(
+                    Diagnostic::new(self.at(&n.id), format!("`{id}` is not a valid node id"))
+                        .field("id")
+                        .help("use letters, digits, `-` and `_` (no `/`, `.` or spaces)"),
+                );
+            }
+            if let Some(first) = self.ids.get(id.as_str()) {
+                let first_line = d.nodes[*first].id.line;
+                self.push(
+                    Diagnostic::new(self.at(&n.id), format!("duplicate node id `{id}`"))
+                        .node(id)
+                        .field("id")
+                        .help(format!(
+                            "it is first used on line {first_line}; node ids must be unique"
+                        )),
+                );
+            } else {
+                self.ids.insert(id, i);
+            }
+            let spec = self.registry.get(&n.operator.value);
+            if spec.is_none() {
+                let known: Vec<&str> = self.registry.names().collect();
+                let mut help = format!("known operators: {}", known.join(", "));
+                if let Some(best) = nearest(&n.operator.value, known.iter().copied()) {
+                    help = format!("did you mean `{best}`? {help}");
+                }
+                self.push(
+                    Diagnostic::new(
+                        self.at(&n.operator),
+                        format!("unknown operator `{}`", n.operator.value),
+                    )
+                    .node(id)
+                    .field("operator")
+                    .help(help),
+                );
+            }
+            self.specs.push(spec);
+            if let Some(m) = &n.machine
+                && !machines.iter().any(|x| x.name == m.value)
+            {
+                let names: Vec<&str> = machines.iter().map(|x| x.name.as_str()).collect();
+                let help = if names.is_empty() {
+                    "declare it under `machines:` (with its endpoints), or remove `machine`"
+                        .to_owned()
+                } else {
+                    format!("declared machines: {}", names.join(", "))
+                };
+                self.push(
+                    Diagnostic::new(self.at(m), format!("machine `{}` is not declared", m.value))
+                        .node(id)
+                        .field("machine")
+                        .help(help),
+                );
+            }
+        }
+    }
+
+    /// Source or reactive: a source has no inputs, a reactive node has some.
+    fn source(&mut self, n: &NodeSpec, id: &str, spec: &OperatorSpec) -> Option<Source> {
+        let source = match &n.source {
+            None => None,
+            Some(s) => {
+                match &s.value {
+                    SourceSpec::Once => Some(Source::Once),
+                    SourceSpec::Timer(t) => match parse_duration(&t.period.value) {
+                        Ok(period) => {
+                            let count = t.count.as_ref().map(|c| c.value);
+                            if count == Some(0) {
+                                self.push(
+                            Diagnostic::new(self.at(t.count.as_ref().expect("count is set")), "a timer needs at least one tick")
+                                .node(id)
+                                .field("source.timer.count")
+                                .help("set `count` to 1 or more, or omit it to tick until stopped"),
+                        );
+                            }
+                            Some(Source::Timer { period, count })
+                        }
+                        Err(why) => {
+                            self.push(
+                                Diagnostic::new(
+                                    self.at(&t.period),
+                                    format!("bad period `{}`: {why}", t.period.value),
+                                )
+                                .node(id)
+                                .field("source.timer.period")
+                                .help("write a duration such as `10ms`, `1s` or `250us`"),
+                            );
+                            None
+                        }
+                    },
+                }
+            }
+        };
+        if let Some(s) = n.source.as_ref().filter(|_| !n.inputs.is_empty()) {
+            self.push(
+                Diagnostic::new(self.at(s), "a node with inputs cannot also be a source")
+                    .node(id)
+                    .field("source")
+                    .help("remove `source` (the node reacts to its inputs) or remove its inputs"),
+            );
+        }
+        if n.source.is_none() && n.inputs.is_empty() {
+            let help = if spec.inputs.is_empty() {
+                "add `source: once` or `source: { timer: { period: 10ms, count: 10 } }`".to_owned()
+            } else {
+                let names: Vec<String> = spec.inputs.iter().map(|p| p.signature()).collect();
+                format!("connect its inputs ({})", names.join(", "))
+            };
+            self.push(
+                Diagnostic::new(
+                    self.at(&n.id),
+                    "the node has no inputs and no source, so it never reacts",
+                )
+                .node(id)
+                .help(help),
+            );
+        }
+        source
+    }
+
+    /// Parameters: descriptor values, then overrides, then defaults.
+    fn params(&mut self, n: &NodeSpec, id: &str, spec: &OperatorSpec) -> Params {
+        let mut texts: BTreeMap<&str, (String, Location)> = BTreeMap::new();
+        for (name, value) in &n.params {
+            let Some(_) = spec.param(&name.value) else {
+                self.push(unknown_param(spec, id, &name.value, self.at(name)));
+                continue;
+            };
+            texts.insert(
+                spec.param(&name.value).expect("checked").name,
+                (value.value.clone(), self.at(value)),
+            );
+        }
+        for o in self.overrides.iter().filter(|o| o.node == id) {
+            let at = Location::Argument(format!("--set {o}"));
+            match spec.param(&o.param) {
+                None => self.push(unknown_param(spec, id, &o.param, at)),
+                Some(p) => {
+                    texts.insert(p.name, (o.value.clone(), at));
+                }
+            }
+        }
+        let mut params = BTreeMap::new();
+        for p in &spec.params {
+            let (text, at) = match (texts.remove(p.name), p.default) {
+                (Some(t), _) => t,
+                (None, Some(default)) => (default.to_owned(), Location::Path(self.file.to_owned())),
+                (None, None) => {
+                    self.push(
+                        Diagnostic::new(
+                            self.at(&n.id),
+                            format!("parameter `{}` is required", p.name),
+                        )
+                        .node(id)
+                        .field("params")
+                        .help(format!(
+                            "add `{}: ...` under `params` ({}: {})",
+                            p.name,
+                            p.kind.name(),
+                            p.doc
+                        )),
+                    );
+                    continue;
+                }
+            };
+            match p.kind.parse(&text) {
+                Ok(value) => {
+                    params.insert(p.name.to_owned(), value);
+                }
+                Err(why) => self.push(
+                    Diagnostic::new(at, why)
+                        .node(id)
+                        .field(format!("params.{}", p.name))
+                        .help(p.doc),
+                ),
+            }
+        }
+        Params(params)
+    }
+
+    /// Every `--set` names a node of the descriptor.
+    fn override_nodes(&mut self) {
+        for o in self.overrides {
+            if !self.ids.contains_key(o.node.as_str()) {
+                let mut d = Diagnostic::new(
+                    Location::Argument(format!("--set {o}")),
+                    format!("no node `{}`", o.node),
+                );
+                if let Some(best) = nearest(&o.node, self.ids.keys().copied()) {
+                    d = d.help(format!("did you mean `{best}`?"));
+                }
+                self.push(d);
+            }
+        }
+    }
+
+    /// Shared-memory settings.
+    fn shm(&mut self) -> ShmSettings {
+        let mut shm = ShmSettings::default();
+        if let Some(s) = &self.d.shm {
+            if let Some(fc) = &s.frame_capacity {
+                match parse_size(&fc.value) {
+                    Ok(n) => shm.frame_capacity = n,
+                    Err(why) => self.push(
+                        Diagnostic::new(self.at(fc), why)
+                            .field("shm.frame_capacity")
+                            .help("write a size such as `4MiB`"),
+                    ),
+                }
+            }
+            if let Some(lp) = &s.loan_pool {
+                if lp.value == 0 {
+                    self.push(
+                        Diagnostic::new(self.at(lp), "the loan pool needs at least 1 sample")
+                            .field("shm.loan_pool"),
+                    );
+                }
+                shm.loan_pool = lp.value.max(1);
+            }
+        }
+        shm
+    }
+}
+
+fn parse_duration(text: &str) -> Result<u64, String> {
+    let d = humantime::parse_duration(text.trim()).map_err(|e| e.to_string())?;
+    let ns = u64::try_from(d.as_nanos()).map_err(|_| "too long".to_owned())?;
+    if ns == 0 {
+        return Err("must be longer than zero".into());
+    }
+    Ok(ns)
+}
+
+fn check_endpoint(text: &str) -> Result<(), String> {
+    let (proto, addr) = text
+        .split_once('/')
+        .ok_or("expected `PROTOCOL/HOST:PORT`, e.g. `tcp/192.168.1.20:7447`")?;
+    if !matches!(proto, "tcp" | "tls" | "udp" | "quic") {
+        return Err(format!(
+            "unknown protocol `{proto}`; use tcp, tls, udp or quic"
+        ));
+    }
+    let (host, port) = addr
+        .rsplit_once(':')
+        .ok_or("missing `:PORT`, e.g. `tcp/192.168.1.20:7447`")?;
+    if host.is_empty() {
+        return Err("missing host".into());
+    }
+    port.parse::<u16>()
+        .map_err(|_| format!("`{port}` is not a port number"))?;
+    Ok(())
+}
+
+fn unknown_param(spec: &OperatorSpec, id: &str, name: &str, at: Location) -> Diagnostic {
+    let known: Vec<&str> = spec.params.iter().map(|p| p.name).collect();
+    let mut help = if known.is_empty() {
+        format!("operator `{}` takes no parameters", spec.name)
+    } else {
+        format!("parameters of `{}`: {}", spec.name, known.join(", "))
+    };
+    if let Some(best) = nearest(name, known.iter().copied()) {
+        help = format!("did you mean `{best}`? {help}");
+    }
+    Diagnostic::new(
+        at,
+        format!("operator `{}` has no parameter `{name}`", spec.name),
+    )
+    .node(id)
+    .field("params")
+    .help(help)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataflow::DEFAULT_QUEUE_DEPTH;
+    use crate::descriptor::Trigger;
+
+    fn errors(text: &str) -> String {
+        Dataflow::from_text("d.yaml", text, &crate::registry(), &[])
+            .expect_err("invalid")
+            .to_string()
+    }
+
+    #[test]
+    fn machines_and_endpoints_are_checked() {
+        let e = errors(
+            "machines:\n  - name: gpu\n    endpoints: [tcp/10.0.0.2]\n  - name: gpu\nnodes:\n  - id: k\n    operator: counter\n    source: once\n    machine: arm\n",
+        );
+        assert!(e.contains("d.yaml:3:17"), "{e}");
+        assert!(e.contains("missing `:PORT`"), "{e}");
+        assert!(e.contains("machine `gpu` is declared twice"), "{e}");
+        assert!(e.contains("machine `arm` is not declared"), "{e}");
+        assert!(e.contains("declared machines: gpu"), "{e}");
+    }
+
+    #[test]
+    fn sources_are_checked() {
+        let e = errors(
+            "nodes:\n  - id: a\n    operator: counter\n    source: { timer: { period: soon } }\n  - id: b\n    operator: counter\n    source: { timer: { period: 1ms, count: 0 } }\n  - id: c\n    operator: counter\n",
+        );
+        assert!(e.contains("bad period `soon`"), "{e}");
+        assert!(e.contains("a timer needs at least one tick"), "{e}");
+        assert!(
+            e.contains("node `c`: the node has no inputs and no source"),
+            "{e}"
+        );
+        let e = errors(
+            "nodes:\n  - id: a\n    operator: counter\n    source: once\n  - id: b\n    operator: square\n    source: once\n    inputs:\n      n: { from: a/n }\n",
+        );
+        assert!(
+            e.contains("a node with inputs cannot also be a source"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_valid_dataflow_resolves_everything() {
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/examples/basics.yaml"))
+                .unwrap();
+        let o = vec![Override::parse("scale.offset=3").unwrap()];
+        let df = Dataflow::from_text("basics.yaml", &text, &crate::registry(), &o).unwrap();
+        assert_eq!(df.seed, 7);
+        let scale = &df.nodes[df.node_index("scale").unwrap()];
+        assert_eq!(scale.params.f64("offset").unwrap(), 3.0);
+        assert_eq!(scale.inputs[1].trigger, Trigger::Latched);
+        let newton = &df.nodes[df.node_index("newton").unwrap()];
+        assert_eq!(newton.inputs[1].feedback, Some(32));
+        assert_eq!(newton.inputs[0].depth, DEFAULT_QUEUE_DEPTH);
+        let ranks = df.topological_ranks();
+        assert!(ranks[df.node_index("tick").unwrap()] < ranks[df.node_index("sum").unwrap()]);
+        assert!(
+            ranks[df.node_index("newton").unwrap()] < ranks[df.node_index("converged").unwrap()]
+        );
+    }
+}
