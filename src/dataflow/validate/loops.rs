@@ -3,7 +3,7 @@
 
 use super::super::Node;
 use super::Validator;
-use crate::diagnostic::Diagnostic;
+use crate::diagnostic::{Diagnostic, Location};
 
 /// Non-feedback edges: upstream node -> (downstream node, input index).
 type Edges = Vec<Vec<(usize, usize)>>;
@@ -27,7 +27,6 @@ impl Validator<'_> {
 
     /// Reports the first cycle without a feedback input; whether there was one.
     fn undeclared_cycle(&mut self, nodes: &[Node], edges: &Edges) -> bool {
-        let d = self.d;
         let n = nodes.len();
         // Depth-first search with an explicit path, so a cycle can be reported edge by edge.
         #[derive(Clone, Copy, PartialEq)]
@@ -67,14 +66,8 @@ impl Validator<'_> {
                                 })
                                 .collect();
                             hops.push(hop(nodes, down, k));
-                            let spec = &d.nodes[down];
                             let input = &nodes[down].inputs[k];
-                            let loc = spec
-                                .inputs
-                                .iter()
-                                .find(|(name, _)| name.value == input.name)
-                                .map(|(_, i)| self.at(&i.from))
-                                .unwrap_or_else(|| self.at(&spec.id));
+                            let loc = self.input_location(down, &input.name);
                             self.push(
                                 Diagnostic::new(loc, format!("undeclared cycle: {}", hops.join(" -> ")))
                                     .node(&nodes[down].id)
@@ -96,7 +89,6 @@ impl Validator<'_> {
 
     /// Each feedback input must be reachable from its own node.
     fn unclosed_feedback(&mut self, nodes: &[Node], edges: &Edges) {
-        let d = self.d;
         let n = nodes.len();
         for (down, node) in nodes.iter().enumerate() {
             for input in node.inputs.iter().filter(|i| i.feedback.is_some()) {
@@ -109,13 +101,7 @@ impl Validator<'_> {
                     todo.extend(edges[x].iter().map(|(y, _)| *y));
                 }
                 if !seen[input.from.node] {
-                    let spec = &d.nodes[down];
-                    let loc = spec
-                        .inputs
-                        .iter()
-                        .find(|(name, _)| name.value == input.name)
-                        .map(|(_, i)| self.at(&i.from))
-                        .unwrap_or_else(|| self.at(&spec.id));
+                    let loc = self.input_location(down, &input.name);
                     self.push(
                         Diagnostic::new(
                             loc,
@@ -131,6 +117,18 @@ impl Validator<'_> {
                 }
             }
         }
+    }
+}
+
+impl Validator<'_> {
+    /// Where node `down`'s input `name` reads from in the descriptor (else the node).
+    fn input_location(&self, down: usize, name: &str) -> Location {
+        let spec = &self.d.nodes[down];
+        spec.inputs
+            .iter()
+            .find(|(n, _)| n.value == name)
+            .map(|(_, i)| self.at(&i.from))
+            .unwrap_or_else(|| self.at(&spec.id))
     }
 }
 
