@@ -1,0 +1,183 @@
+//! Where a node's messages go: its output streams with their sequence numbers, digests,
+//! watermarks and subscribers (threads of this process, shared memory, zenoh).
+
+use super::{Event, Message, RunError};
+use crate::dataflow::Node;
+use crate::digest::StreamDigest;
+use crossbeam_channel::Sender;
+use dallebot_shm::ipc;
+use dallebot_shm::net::NetPublisher;
+use dallebot_shm::wire::{WireEvent, WireHeader};
+use dallebot_shm::{EncodedPayload, Envelope, Time};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_chacha::rand_core::SeedableRng;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Where an output's messages go: a node thread of this process, or another process's
+/// subscriber through shared memory.
+pub(crate) enum Sink {
+    Local(Sender<Event>),
+    /// Subscribers on this host.
+    Shm(Arc<ipc::Publisher>),
+    /// Subscribers on other machines.
+    Net(Arc<NetPublisher>),
+}
+
+impl Sink {
+    pub(crate) fn send(&self, event: Event) -> Result<(), String> {
+        let header = || match &event {
+            Event::Message(m) => WireHeader::for_message(&m.header, m.payload.len()),
+            Event::Watermark(w) => WireHeader::for_event(&WireEvent::Watermark(*w)),
+            Event::End => WireHeader::for_event(&WireEvent::End),
+        };
+        let payload: &[u8] = match &event {
+            Event::Message(m) => &m.payload,
+            _ => &[],
+        };
+        match self {
+            // A subscriber that has ended needs nothing more.
+            Sink::Local(tx) => {
+                let _ = tx.send(event);
+                Ok(())
+            }
+            Sink::Shm(p) => p
+                .send_parts(header(), payload)
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
+            Sink::Net(p) => p
+                .send_parts(
+                    header(),
+                    match &event {
+                        Event::Message(m) => m.payload.clone(),
+                        _ => bytes::Bytes::new(),
+                    },
+                )
+                .map_err(|e| e.to_string()),
+        }
+    }
+}
+
+pub(super) struct Outputs {
+    node: String,
+    streams: Vec<String>,
+    stream_ids: Vec<usize>,
+    subscribers: Vec<Vec<Sink>>,
+    seq: Vec<u64>,
+    digests: Vec<StreamDigest>,
+    collected: Vec<Vec<Message>>,
+    collect: bool,
+    tap: Option<Sender<(usize, Message)>>,
+    watermark: Time,
+}
+
+impl Outputs {
+    pub(super) fn new(
+        node: &Node,
+        stream_ids: Vec<usize>,
+        subscribers: Vec<Vec<Sink>>,
+        collect: bool,
+        tap: Option<Sender<(usize, Message)>>,
+    ) -> Outputs {
+        let n = node.spec.outputs.len();
+        Outputs {
+            node: node.id.clone(),
+            streams: (0..n).map(|o| node.stream(o)).collect(),
+            stream_ids,
+            subscribers,
+            seq: vec![0; n],
+            digests: vec![StreamDigest::default(); n],
+            collected: vec![Vec::new(); n],
+            collect,
+            tap,
+            watermark: Time::ZERO,
+        }
+    }
+
+    fn transport(&self, error: String) -> RunError {
+        RunError::Transport {
+            node: self.node.clone(),
+            error,
+        }
+    }
+
+    pub(super) fn emit(
+        &mut self,
+        output: usize,
+        time: Time,
+        payload: EncodedPayload,
+        chaos: &mut Chaos,
+    ) -> Result<(), RunError> {
+        let env = Envelope::new(&self.streams[output], self.seq[output], time, payload);
+        self.seq[output] += 1;
+        self.forward(output, Arc::new(env), chaos)
+    }
+
+    /// Delivers a message that already has its header (own or recorded).
+    pub(super) fn forward(
+        &mut self,
+        output: usize,
+        msg: Message,
+        chaos: &mut Chaos,
+    ) -> Result<(), RunError> {
+        self.digests[output].update(&msg);
+        if self.collect {
+            self.collected[output].push(msg.clone());
+        }
+        if let Some(tap) = &self.tap {
+            // A recorder that went away has reported its own error.
+            let _ = tap.send((self.stream_ids[output], msg.clone()));
+        }
+        for sub in &self.subscribers[output] {
+            chaos.perturb();
+            sub.send(Event::Message(msg.clone()))
+                .map_err(|e| self.transport(e))?;
+        }
+        Ok(())
+    }
+
+    /// Drops every subscriber's sender, so that they notice this node has gone.
+    pub(super) fn disconnect(&mut self) {
+        self.subscribers.clear();
+    }
+
+    pub(super) fn finish(self) -> Vec<(StreamDigest, Vec<Message>)> {
+        self.digests.into_iter().zip(self.collected).collect()
+    }
+
+    pub(super) fn advance(&mut self, w: Time) -> Result<(), RunError> {
+        if w > self.watermark {
+            self.watermark = w;
+            for sub in self.subscribers.iter().flatten() {
+                sub.send(if w == Time::END {
+                    Event::End
+                } else {
+                    Event::Watermark(w)
+                })
+                .map_err(|e| self.transport(e))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Random sleeps and yields for schedule-perturbation tests; a no-op otherwise.
+pub(super) struct Chaos(Option<ChaCha8Rng>);
+
+impl Chaos {
+    pub(super) fn new(seed: Option<u64>, node: usize) -> Chaos {
+        Chaos(seed.map(|s| {
+            ChaCha8Rng::seed_from_u64(s ^ (node as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        }))
+    }
+    pub(super) fn perturb(&mut self) {
+        if let Some(rng) = &mut self.0 {
+            match rng.random_range(0..8u8) {
+                0..=3 => {}
+                4 | 5 => std::thread::yield_now(),
+                _ => std::thread::sleep(Duration::from_micros(rng.random_range(1..300))),
+            }
+        }
+    }
+}
