@@ -4,7 +4,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use dallebot_bridge::config::Config;
-use dallebot_bridge::motion::{CYCLE, CycleInput, MotionGenerator};
+use dallebot_bridge::limits::CYCLE;
+use dallebot_bridge::motion::{CycleInput, MotionGenerator};
 use dallebot_bridge::plan::validate;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::stats::Histogram;

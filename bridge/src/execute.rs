@@ -4,7 +4,8 @@
 //! aborts with the reason).
 
 use crate::config::Config;
-use crate::motion::{CYCLE, Event, EventKind, MotionGenerator, StopReason};
+use crate::limits::CYCLE;
+use crate::motion::{Event, EventKind, MotionGenerator, StopReason};
 use crate::plan::{self, Plan, Rejection, ValidPlan};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;

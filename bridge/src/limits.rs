@@ -4,6 +4,9 @@
 use crate::otg::Limits;
 use serde::{Deserialize, Serialize};
 
+/// The control period, seconds: the robot's, and the step of every finite difference here.
+pub const CYCLE: f64 = 0.001;
+
 /// Velocity, acceleration and jerk bounds of one kind of motion.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Bounds {
@@ -123,7 +126,7 @@ impl Differentiator {
     pub fn reset(&mut self, pose: [f64; 4]) {
         // At rest: the history is the same pose repeated.
         self.poses = [pose; 4];
-        self.periods = [crate::motion::CYCLE; 3];
+        self.periods = [CYCLE; 3];
         self.valid = 4;
     }
 

@@ -5,13 +5,11 @@
 //! events from another.
 
 use crate::config::Config;
-use crate::limits::{self, CartesianLimits, Differentiator, PANDA, Violation};
+use crate::limits::{self, CYCLE, CartesianLimits, Differentiator, PANDA, Violation};
 use crate::otg::{Kinematic, Otg, Progress};
 use crate::waypoints::{Action, Phase, Waypoint};
 use serde::{Deserialize, Serialize};
 
-/// The control period, seconds.
-pub const CYCLE: f64 = 0.001;
 /// A period longer than this many cycles is treated as this many (the robot faults long
 /// before; this bounds the work one call can do).
 const MAX_CATCH_UP: u32 = 20;

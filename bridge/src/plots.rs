@@ -1,8 +1,8 @@
 //! Trajectory plots for reports: the commanded motion's position, and its velocity,
 //! acceleration and jerk as fractions of the Panda's limits, over time, as inline SVG.
 
+use crate::limits::CYCLE;
 use crate::limits::{Differentiator, PANDA};
-use crate::motion::CYCLE;
 use crate::robot::TraceSample;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write;

@@ -3,8 +3,9 @@
 //! commanded pose, applies the checks the robot applies to every command and faults where
 //! the robot would, and simulates the suction cup and the objects on the table.
 
+use crate::limits::CYCLE;
 use crate::limits::{self, Differentiator, PANDA, Violation};
-use crate::motion::{CYCLE, CycleInput, MotionGenerator};
+use crate::motion::{CycleInput, MotionGenerator};
 use crate::plan::Plan;
 use crate::robot::{Arm, RobotError, TraceSample};
 use crate::stats::LoopStats;

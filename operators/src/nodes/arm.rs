@@ -1,10 +1,14 @@
 //! The arm: the plan executed by the realtime bridge on the simulated Panda.
 
-use super::*;
+use super::{param, param_err};
+use crate::messages::{Executed, Plan, Pose3};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
 use dallebot_bridge::plan as bridge_plan;
 use dallebot_bridge::sim::SimPanda;
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
+};
 
 struct ArmNode {
     config: Config,

@@ -1,6 +1,16 @@
 //! The camera source: a synthetic scene, or a user's image files with the documented default camera.
 
-use super::*;
+use super::{failed, param, param_err};
+use crate::image_file;
+use crate::messages::{CameraInfo, depth_frame, rgb_frame};
+use crate::project;
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, Params, PortSpec, Registry,
+};
+use dallebot_scene::Camera;
+use dallebot_scene::synth::{self, Options};
+use dallebot_shm::frame::Frame;
+use std::path::Path;
 
 /// Where the camera's images come from.
 enum CameraSource {

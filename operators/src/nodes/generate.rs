@@ -1,6 +1,17 @@
 //! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
 
-use super::*;
+use super::{failed, list, param, param_err, read_rgb};
+use crate::imagine::{Imaginer, Procedural, Request};
+use crate::mask::Mask;
+use crate::messages::{
+    CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
+};
+use crate::select;
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
+};
+use dallebot_scene::Class;
+use dallebot_shm::frame::Frame;
 
 enum ImagineBackend {
     Procedural(Procedural),

@@ -11,26 +11,7 @@ mod report;
 pub use arm::bridge_plan;
 pub use camera::{default_camera, read_rgb};
 
-use crate::describe::{Classical, Describer};
-use crate::image_file;
-use crate::imagine::{Imaginer, Procedural, Request};
-use crate::layout::{self, Footprint};
-use crate::mask::Mask;
-use crate::messages::*;
-use crate::plan;
-use crate::pose;
-use crate::project::{self, Projector};
-use crate::prompt::{self, MaskParams, Region};
-use crate::segment;
-use crate::select::{self, Seen};
-use dallebot_node::{
-    Context, Operator, OperatorError, OperatorSpec, ParamKind, ParamSpec, Params, PortSpec,
-    Registry,
-};
-use dallebot_scene::synth::{self, Options};
-use dallebot_scene::{Camera, Class};
-use dallebot_shm::frame::Frame;
-use std::path::Path;
+use dallebot_node::{OperatorError, ParamKind, ParamSpec, Registry};
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
     OperatorError::Failed(e.to_string())

@@ -1,6 +1,15 @@
 //! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
 
-use super::*;
+use super::{failed, list, param};
+use crate::describe::{Classical, Describer};
+use crate::messages::{Described, Objects, Prompted, frame_rgb};
+use crate::prompt::{self, MaskParams, Region};
+use crate::segment;
+use crate::select::Seen;
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
+};
+use dallebot_shm::frame::Frame;
 
 struct SegmentNode(segment::Params);
 

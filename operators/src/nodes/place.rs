@@ -1,6 +1,19 @@
 //! From the chosen goal to a plan: pose per object, layout, projection to the robot, pick-and-place order [III-E].
 
-use super::*;
+use super::{failed, param, param_err};
+use crate::layout::{self, Footprint};
+use crate::mask::Mask;
+use crate::messages::{
+    CameraInfo, Described, Layout, PixelPoint, Plan, PlanObject, PlanStep, Pose3, Projected,
+    Selected, Transforms, frame_depth, frame_rgb, from_png,
+};
+use crate::plan;
+use crate::pose;
+use crate::project::{self, Projector};
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
+};
+use dallebot_shm::frame::Frame;
 
 struct PoseNode(pose::Params);
 

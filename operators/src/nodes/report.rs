@@ -1,6 +1,15 @@
 //! The sink: writes plan.json and the HTML report.
 
-use super::*;
+use super::{failed, param};
+use crate::messages::{
+    CameraInfo, Candidates, Described, Executed, Layout, Plan, Projected, Prompted, Selected,
+    Transforms, frame_rgb,
+};
+use dallebot_node::{
+    Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
+};
+use dallebot_shm::frame::Frame;
+use std::path::Path;
 
 struct ReportNode {
     out: String,
