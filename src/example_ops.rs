@@ -56,7 +56,7 @@ pub fn register(r: &mut Registry) {
         params: vec![ParamSpec {
             name: "offset",
             kind: ParamKind::Float,
-            default: Some("0"),
+            default: Some("0".into()),
             doc: "added after scaling",
         }],
         build: |p| {
@@ -95,7 +95,7 @@ pub fn register(r: &mut Registry) {
         params: vec![ParamSpec {
             name: "tolerance",
             kind: ParamKind::Float,
-            default: Some("1e-9"),
+            default: Some("1e-9".into()),
             doc: "relative error |guess^2 - value| / value at which the estimate is final",
         }],
         build: |p| {
@@ -114,7 +114,7 @@ pub fn register(r: &mut Registry) {
         params: vec![ParamSpec {
             name: "pause_us",
             kind: ParamKind::Int,
-            default: Some("0"),
+            default: Some("0".into()),
             doc: "microseconds to spend on each message (a slow consumer)",
         }],
         build: |p| {
@@ -134,7 +134,7 @@ pub fn register(r: &mut Registry) {
         params: vec![ParamSpec {
             name: "quiet",
             kind: ParamKind::Bool,
-            default: Some("false"),
+            default: Some("false".into()),
             doc: "print nothing",
         }],
         build: |p: &Params| {

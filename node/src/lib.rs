@@ -11,6 +11,7 @@ use dallebot_shm::{EncodedPayload, Envelope, Payload, Time};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fmt;
 
@@ -107,12 +108,13 @@ impl ParamKind {
 }
 
 /// A parameter an operator accepts.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct ParamSpec {
     pub name: &'static str,
     pub kind: ParamKind,
-    /// `None`: the descriptor must set it.
-    pub default: Option<&'static str>,
+    /// `None`: the descriptor must set it. Owned where it is written from the algorithm's
+    /// own default (`Params::default()`), so that the two cannot drift apart.
+    pub default: Option<Cow<'static, str>>,
     pub doc: &'static str,
 }
 

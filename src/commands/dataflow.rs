@@ -70,6 +70,7 @@ pub fn operators() {
         for p in &spec.params {
             let default = p
                 .default
+                .as_ref()
                 .map(|d| format!(" (default {d})"))
                 .unwrap_or_default();
             println!(

@@ -277,9 +277,11 @@ impl<'a> Validator<'a> {
         }
         let mut params = BTreeMap::new();
         for p in &spec.params {
-            let (text, at) = match (texts.remove(p.name), p.default) {
+            let (text, at) = match (texts.remove(p.name), &p.default) {
                 (Some(t), _) => t,
-                (None, Some(default)) => (default.to_owned(), Location::Path(self.file.to_owned())),
+                (None, Some(default)) => {
+                    (default.to_string(), Location::Path(self.file.to_owned()))
+                }
                 (None, None) => {
                     self.push(
                         Diagnostic::new(

@@ -1,6 +1,6 @@
 //! The arm: the plan executed by the realtime bridge on the simulated Panda.
 
-use super::{param, param_err};
+use super::{param, param_err, param_from};
 use crate::messages::{Executed, Plan, Pose3};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
@@ -84,7 +84,7 @@ pub(super) fn register(r: &mut Registry) {
         params: vec![
             param("backend", Text, Some("sim"), "`sim`: the simulated Panda (a real Panda runs through `dallebot-bridge`)"),
             param("config", Text, Some(""), "bridge settings file (JSON, the README's bridge settings); empty for the defaults"),
-            param("limit_fraction", Float, Some("0.5"), "share of the Panda's Cartesian limits plans run at (overrides the settings file's)"),
+            param_from("limit_fraction", Float, Config::default().limit_fraction, "share of the Panda's Cartesian limits plans run at (overrides the settings file's)"),
         ],
         build: |p| {
             let backend = p.text("backend")?;

@@ -1,6 +1,6 @@
 //! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
 
-use super::{failed, list, param, param_err, read_rgb};
+use super::{failed, list, param, param_err, param_from, read_rgb};
 use crate::imagine::{Imaginer, Procedural, Request};
 use crate::mask::Mask;
 use crate::messages::{
@@ -201,7 +201,7 @@ pub(super) fn register(r: &mut Registry) {
         params: vec![
             param("backend", Text, Some("procedural"), "procedural or files"),
             param("count", Int, Some("4"), "images per batch"),
-            param("failure_rate", Float, Some("0.25"), "procedural: share of candidates with a deliberate defect"),
+            param_from("failure_rate", Float, Procedural::default().failure_rate, "procedural: share of candidates with a deliberate defect"),
             param("goals", Text, Some(""), "files: goal images (JPEG, PNG or WebP), comma-separated"),
         ],
         build: |p| {

@@ -12,6 +12,7 @@ pub use arm::bridge_plan;
 pub use camera::{default_camera, read_rgb};
 
 use dallebot_node::{OperatorError, ParamKind, ParamSpec, Registry};
+use std::borrow::Cow;
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
     OperatorError::Failed(e.to_string())
@@ -33,7 +34,22 @@ fn param(
     ParamSpec {
         name,
         kind,
-        default,
+        default: default.map(Cow::Borrowed),
+        doc,
+    }
+}
+
+/// A parameter whose default is the algorithm's own (a field of its `Params::default()`).
+fn param_from(
+    name: &'static str,
+    kind: ParamKind,
+    default: impl std::fmt::Display,
+    doc: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        kind,
+        default: Some(Cow::Owned(default.to_string())),
         doc,
     }
 }

@@ -1,6 +1,6 @@
 //! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
 
-use super::{failed, list, param};
+use super::{failed, list, param, param_from};
 use crate::describe::{Classical, Describer};
 use crate::messages::{Described, Objects, Prompted, frame_rgb};
 use crate::prompt::{self, MaskParams, Region};
@@ -113,19 +113,24 @@ pub(super) fn register(r: &mut Registry) {
         inputs: vec![PortSpec::of::<Frame>("rgb")],
         outputs: vec![PortSpec::of::<Objects>("objects")],
         params: vec![
-            param(
+            param_from(
                 "seed_z",
                 Float,
-                Some("7"),
+                segment::Params::default().seed_z,
                 "departure from the table (noise units) that starts an object",
             ),
-            param(
+            param_from(
                 "grow_z",
                 Float,
-                Some("3"),
+                segment::Params::default().grow_z,
                 "departure that extends an object",
             ),
-            param("min_area", Int, Some("300"), "smallest object, pixels"),
+            param_from(
+                "min_area",
+                Int,
+                segment::Params::default().min_area,
+                "smallest object, pixels",
+            ),
         ],
         build: |p| {
             Ok(Box::new(SegmentNode(segment::Params {
@@ -174,10 +179,10 @@ pub(super) fn register(r: &mut Registry) {
                 Some(""),
                 "style terms appended, comma-separated",
             ),
-            param(
+            param_from(
                 "movable_margin",
                 Int,
-                Some("12"),
+                MaskParams::default().movable_margin,
                 "pixels by which movable objects are grown before erasing (their shadows)",
             ),
         ],

@@ -1,6 +1,6 @@
 //! From the chosen goal to a plan: pose per object, layout, projection to the robot, pick-and-place order [III-E].
 
-use super::{failed, param, param_err};
+use super::{failed, param, param_err, param_from};
 use crate::layout::{self, Footprint};
 use crate::mask::Mask;
 use crate::messages::{
@@ -294,8 +294,8 @@ pub(super) fn register(r: &mut Registry) {
         inputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Frame>("rgb"), PortSpec::of::<Described>("described")],
         outputs: vec![PortSpec::of::<Transforms>("transforms")],
         params: vec![
-            param("starts", Int, Some("8"), "ICP starting angles spread over the full turn"),
-            param("trim", Float, Some("0.9"), "share of ICP correspondences kept (the rest are outliers)"),
+            param_from("starts", Int, pose::Params::default().starts, "ICP starting angles spread over the full turn"),
+            param_from("trim", Float, pose::Params::default().trim, "share of ICP correspondences kept (the rest are outliers)"),
         ],
         build: |p| {
             let trim = p.f64("trim")?;
