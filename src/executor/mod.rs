@@ -17,7 +17,7 @@ pub(crate) use outputs::Sink;
 use outputs::{Chaos, Outputs};
 use worker::{NodeDone, Worker};
 
-use crate::dataflow::{Dataflow, StreamRef};
+use crate::dataflow::Dataflow;
 use crate::descriptor::QueueMode;
 use crate::digest::{StreamDigest, run_digest};
 use crossbeam_channel::{Receiver, Sender};
@@ -234,18 +234,14 @@ pub fn run(
         .progress
         .then(|| spawn_progress_line(progress.clone(), done.clone()));
 
-    let stream_index: BTreeMap<StreamRef, usize> = df
-        .streams()
-        .into_iter()
-        .enumerate()
-        .map(|(i, s)| (s, i))
-        .collect();
     let stop = options.stop.clone().unwrap_or_default();
     let mut handles = Vec::new();
+    // Streams are numbered in `Dataflow::streams` order: node by node, output by output.
+    let mut first_stream = 0;
     for (i, node) in df.nodes.iter().enumerate() {
-        let stream_ids = (0..node.spec.outputs.len())
-            .map(|output| stream_index[&StreamRef { node: i, output }])
-            .collect();
+        let n = node.spec.outputs.len();
+        let stream_ids = (first_stream..first_stream + n).collect();
+        first_stream += n;
         let outputs = Outputs::new(
             node,
             stream_ids,

@@ -10,7 +10,7 @@ use dallebot_shm::ipc::Domain;
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
-use std::process::{Child, ChildStdin, Command, Stdio};
+use std::process::{Child, ChildStderr, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -230,19 +230,36 @@ fn spawn_node(
         })?;
     let stdout = child.stdout.take().expect("piped");
     let stderr = child.stderr.take().expect("piped");
-    let stderr_tail = Arc::new(Mutex::new(VecDeque::new()));
-    let tail = stderr_tail.clone();
+    let stderr_tail = echo_stderr(stderr);
+    hear_stdout(stdout, k, node.id.clone(), heard);
+    Ok(NodeChild {
+        id: node.id.clone(),
+        stdin: child.stdin.take(),
+        child,
+        stderr_tail,
+        done: false,
+    })
+}
+
+/// Echoes a node's stderr and keeps its last 20 lines, for the report of a crash.
+fn echo_stderr(stderr: ChildStderr) -> Arc<Mutex<VecDeque<String>>> {
+    let tail = Arc::new(Mutex::new(VecDeque::new()));
+    let kept = tail.clone();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
             eprintln!("{line}");
-            let mut t = tail.lock().expect("stderr tail");
+            let mut t = kept.lock().expect("stderr tail");
             if t.len() == 20 {
                 t.pop_front();
             }
             t.push_back(line);
         }
     });
-    let id = node.id.clone();
+    tail
+}
+
+/// Hands what node `k` says on its stdout to the launcher; passes its other output through.
+fn hear_stdout(stdout: ChildStdout, k: usize, id: String, heard: Sender<Heard>) {
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
             let said = match Envelope::<FromNode>::from_line(&line) {
@@ -262,13 +279,6 @@ fn spawn_node(
         }
         let _ = heard.send(Heard::Closed(k));
     });
-    Ok(NodeChild {
-        id: node.id.clone(),
-        stdin: child.stdin.take(),
-        child,
-        stderr_tail,
-        done: false,
-    })
 }
 
 /// Removes what launchers killed outright left in the temporary folder (their descriptor
