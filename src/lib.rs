@@ -1,6 +1,10 @@
 //! dallebot's runtime: the `dataflow.yaml` descriptor and its validation, the deterministic
 //! in-process executor, MCAP recording and replay, and the recorded-dataflow test harness.
 //! The `dallebot` binary (src/main.rs) is a thin command line over this library.
+//!
+//! It sits on top: it depends on the message plane, the node API, the operators and the
+//! scene synthesiser, and none of them depends on it. It must not hold an algorithm of the
+//! pipeline (those belong in `dallebot-operators`) nor drive the arm (`dallebot-bridge`).
 
 pub mod dataflow;
 pub mod descriptor;

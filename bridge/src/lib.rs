@@ -2,6 +2,10 @@
 //! Emika Panda with a suction gripper. It owns plan validation, waypoint expansion, the 1 kHz
 //! motion generator (Ruckig through a fixed-size binding), suction I/O, the watchdog, and the
 //! simulated Panda every test runs on.
+//!
+//! Of the dallebot crates it depends only on `dallebot-franka`, and must not depend on the
+//! dataflow runtime or the operators: it runs as a process of its own beside the arm, and
+//! nothing but a validated plan reaches it.
 
 pub mod config;
 pub mod execute;

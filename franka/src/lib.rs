@@ -3,6 +3,8 @@
 //! readOnce, automaticErrorRecovery) and `VacuumGripper`. Every libfranka exception arrives
 //! as an `Error` with its kind and message. Built against an installed libfranka with the
 //! `libfranka` feature, otherwise against a stand-in whose plant tests install (`standin`).
+//!
+//! It depends on no other dallebot crate and must not: it is the robot's API, nothing more.
 
 use std::ffi::{CStr, CString, c_int, c_void};
 use std::ptr::NonNull;

@@ -6,6 +6,9 @@
 //! Operators never see threads, processes or transports: the same operator runs unchanged
 //! in-process, as a process of its own or on another machine. Everything that could make a
 //! reaction depend on timing (wall clock, entropy, scheduling) is kept out of the context.
+//!
+//! It depends only on the message plane (`dallebot-shm`), and must not depend on the
+//! runtime, on a transport or on any operator.
 
 use dallebot_shm::{EncodedPayload, Envelope, Payload, Time};
 use rand_chacha::ChaCha8Rng;

@@ -4,6 +4,9 @@
 //! Everything that crosses a node boundary — between threads, processes or machines, or into
 //! a recording — is an envelope produced here, so that a recording, a replay and a live run
 //! hash the very same bytes.
+//!
+//! It depends on no other dallebot crate and must not: it knows nothing of operators, of
+//! the pipeline or of the runtime that schedules them.
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::fmt;

@@ -5,6 +5,9 @@
 //! ([`camera`]), the renderer of RGB, depth and per-object masks ([`render`]) and random
 //! scenes from a seed ([`synth`]). Everything is a pure function of its inputs and seed, so
 //! tests compare against known poses and the dataflow can use it as a camera.
+//!
+//! It depends on no other dallebot crate and must not depend on the runtime or the
+//! operators: it is a test tool, not the world.
 
 // Pixel and channel loops index several parallel buffers at once; indices read clearer.
 #![allow(clippy::needless_range_loop)]
