@@ -471,4 +471,97 @@ mod tests {
             ranks[df.node_index("newton").unwrap()] < ranks[df.node_index("converged").unwrap()]
         );
     }
+
+    const TICK: &str = "nodes:\n  - id: tick\n    operator: counter\n    source: once\n";
+
+    #[test]
+    fn inputs_are_resolved_and_checked() {
+        let e = errors(&format!(
+            "{TICK}  - id: sq\n    operator: square\n    inputs:\n      m: {{ from: tick/n }}\n"
+        ));
+        assert!(e.contains("operator `square` has no input `m`"), "{e}");
+        let e = errors(&format!(
+            "{TICK}  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: tick }}\n"
+        ));
+        assert!(e.contains("`tick` is not a stream name"), "{e}");
+        let e = errors(&format!(
+            "{TICK}  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: tock/n }}\n"
+        ));
+        assert!(
+            e.contains("no node `tock`") && e.contains("did you mean `tick`?"),
+            "{e}"
+        );
+        let e = errors(&format!(
+            "{TICK}  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: tick/m }}\n"
+        ));
+        assert!(e.contains("node `tick` has no output `m`"), "{e}");
+        let e = errors(&format!(
+            "{TICK}  - id: k\n    operator: constant\n    source: once\n    params: {{ value: 1 }}\n  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: k/value }}\n"
+        ));
+        assert!(e.contains("type mismatch"), "{e}");
+        let e = errors(&format!(
+            "{TICK}  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: tick/n, max_iterations: 3, queue: {{ depth: 0 }} }}\n"
+        ));
+        assert!(
+            e.contains("`max_iterations` only applies to a feedback input"),
+            "{e}"
+        );
+        assert!(e.contains("queue depth must be at least 1"), "{e}");
+    }
+
+    #[test]
+    fn a_reactive_node_needs_every_input_and_a_trigger() {
+        let e = errors(&format!(
+            "{TICK}  - id: s\n    operator: scale\n    inputs:\n      n: {{ from: tick/n, trigger: latched }}\n"
+        ));
+        assert!(e.contains("input `gain: f64` is not connected"), "{e}");
+        assert!(e.contains("every input is latched"), "{e}");
+    }
+
+    #[test]
+    fn parameters_come_from_the_descriptor_then_overrides_then_defaults() {
+        let e = errors(&format!(
+            "{TICK}  - id: k\n    operator: constant\n    source: once\n"
+        ));
+        assert!(e.contains("parameter `value` is required"), "{e}");
+        let e = errors(&format!(
+            "{TICK}  - id: k\n    operator: constant\n    source: once\n    params: {{ value: lots, colour: red }}\n"
+        ));
+        assert!(
+            e.contains("operator `constant` has no parameter `colour`"),
+            "{e}"
+        );
+        assert!(e.contains("params.value"), "{e}");
+        let text = format!(
+            "{TICK}  - id: k\n    operator: constant\n    source: once\n    params: {{ value: 1 }}\n"
+        );
+        let set = |o: &str| vec![Override::parse(o).unwrap()];
+        let df =
+            Dataflow::from_text("d.yaml", &text, &crate::registry(), &set("k.value=2.5")).unwrap();
+        assert_eq!(df.nodes[1].params.f64("value").unwrap(), 2.5);
+        let e = Dataflow::from_text("d.yaml", &text, &crate::registry(), &set("kk.value=2"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no node `kk`") && e.contains("did you mean `k`?"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn shared_memory_settings_are_checked() {
+        let e = errors(&format!(
+            "shm: {{ frame_capacity: huge, loan_pool: 0 }}\n{TICK}"
+        ));
+        assert!(e.contains("shm.frame_capacity"), "{e}");
+        assert!(e.contains("the loan pool needs at least 1 sample"), "{e}");
+        let df = Dataflow::from_text(
+            "d.yaml",
+            &format!("shm: {{ frame_capacity: 2MiB }}\n{TICK}"),
+            &crate::registry(),
+            &[],
+        )
+        .unwrap();
+        assert_eq!(df.shm.frame_capacity, 2 * 1024 * 1024);
+    }
 }
