@@ -12,11 +12,11 @@ use criterion::{BenchmarkId, Criterion};
 use dallebot_shm::ipc::{Domain, StreamShape};
 use dallebot_shm::net::{Net, NetConfig};
 use dallebot_shm::wire::{WIRE_HEADER_LEN, WireEvent, WireHeader};
-use dallebot_shm::zenoh::Wait;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
+use zenoh::Wait;
 
 const SIZES: [(usize, &str); 5] = [
     (1024, "1 KiB"),
@@ -231,10 +231,8 @@ struct Zenoh {
     // Kept open for the publishers.
     _net: Net,
     publisher: dallebot_shm::net::NetPublisher,
-    raw_publisher: dallebot_shm::zenoh::pubsub::Publisher<'static>,
-    pong: dallebot_shm::zenoh::pubsub::Subscriber<
-        dallebot_shm::zenoh::handlers::FifoChannelHandler<dallebot_shm::zenoh::sample::Sample>,
-    >,
+    raw_publisher: zenoh::pubsub::Publisher<'static>,
+    pong: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     peer: Child,
 }
 
@@ -261,7 +259,7 @@ impl Zenoh {
         let raw_publisher = net
             .session()
             .declare_publisher("bench/raw")
-            .congestion_control(dallebot_shm::zenoh::qos::CongestionControl::Block)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .express(true)
             .wait()
             .unwrap();

@@ -5,7 +5,6 @@ mod common;
 use common::*;
 use dallebot::shm::net::{Net, NetConfig, Tls};
 use dallebot::shm::wire::WireEvent;
-use dallebot::shm::zenoh::Wait;
 use dallebot::shm::{Envelope, Time, encode};
 use std::time::Duration;
 
@@ -109,12 +108,7 @@ fn a_daemon_of_another_version_is_refused_by_name() {
         ..NetConfig::default()
     })
     .unwrap();
-    let _old = router
-        .session()
-        .liveliness()
-        .declare_token("dallebot-daemon/a/0.0.1")
-        .wait()
-        .unwrap();
+    let _old = router.announce("dallebot-daemon/a/0.0.1").unwrap();
     let o = dallebot(&["run", path_str(&file), "--fast"]);
     assert_clear_failure(
         &o,

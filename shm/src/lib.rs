@@ -14,8 +14,6 @@ use std::fmt;
 pub mod frame;
 pub mod ipc;
 pub mod net;
-/// The zenoh this crate was built with, for callers that speak to sessions directly.
-pub use zenoh;
 pub mod wire;
 pub use frame::{Encoding, Frame, FrameHeader, FrameView};
 

@@ -156,8 +156,55 @@ impl Net {
         Ok(Net { session })
     }
 
+    /// The session itself, for the transport benchmark's raw-zenoh baseline only: the
+    /// runtime goes through the methods of this type.
+    #[doc(hidden)]
     pub fn session(&self) -> &zenoh::Session {
         &self.session
+    }
+
+    /// Puts `bytes` on `key`, reliably, waiting for room rather than dropping them.
+    pub fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), NetError> {
+        self.session
+            .put(key.to_owned(), bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zerr(format!("send to `{key}`")))
+    }
+
+    /// Receives what is put on the keys matching `pattern`.
+    pub fn listen(&self, pattern: &str) -> Result<NetInbox, NetError> {
+        let subscriber = self
+            .session
+            .declare_subscriber(pattern.to_owned())
+            .wait()
+            .map_err(zerr(format!("listen to `{pattern}`")))?;
+        Ok(NetInbox {
+            pattern: pattern.to_owned(),
+            subscriber,
+        })
+    }
+
+    /// Announces `token` to everyone who looks (liveliness) until the result is dropped.
+    pub fn announce(&self, token: &str) -> Result<Announcement, NetError> {
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(token.to_owned())
+            .wait()
+            .map_err(zerr(format!("announce `{token}`")))?;
+        Ok(Announcement(token))
+    }
+
+    /// Follows the tokens under `pattern` as they appear and disappear.
+    pub fn watch(&self, pattern: &str) -> Result<NetWatch, NetError> {
+        let subscriber = self
+            .session
+            .liveliness()
+            .declare_subscriber(pattern.to_owned())
+            .wait()
+            .map_err(zerr(format!("watch `{pattern}`")))?;
+        Ok(NetWatch(subscriber))
     }
 
     pub fn publisher(&self, key: &str) -> Result<NetPublisher, NetError> {
@@ -242,6 +289,49 @@ impl Net {
     }
 }
 
+type SampleQueue =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// What is put on the keys of one pattern ([`Net::listen`]).
+pub struct NetInbox {
+    pattern: String,
+    subscriber: SampleQueue,
+}
+
+impl NetInbox {
+    /// The next `(key, bytes)` within `timeout`, if any.
+    pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<(String, Vec<u8>)>, NetError> {
+        let sample = self
+            .subscriber
+            .recv_timeout(timeout)
+            .map_err(zerr(format!("receive on `{}`", self.pattern)))?;
+        Ok(sample.map(|s| {
+            (
+                s.key_expr().as_str().to_owned(),
+                s.payload().to_bytes().into_owned(),
+            )
+        }))
+    }
+}
+
+/// A token announced while this lives ([`Net::announce`]).
+pub struct Announcement(#[allow(dead_code)] zenoh::liveliness::LivelinessToken);
+
+/// Tokens of one pattern appearing and disappearing ([`Net::watch`]).
+pub struct NetWatch(SampleQueue);
+
+impl NetWatch {
+    /// The key of a token that has disappeared since the last call, if any; never waits.
+    pub fn gone(&self) -> Option<String> {
+        while let Ok(Some(s)) = self.0.recv_timeout(Duration::ZERO) {
+            if s.kind() == zenoh::sample::SampleKind::Delete {
+                return Some(s.key_expr().as_str().to_owned());
+            }
+        }
+        None
+    }
+}
+
 pub struct NetPublisher {
     key: String,
     publisher: zenoh::pubsub::Publisher<'static>,
@@ -296,8 +386,7 @@ impl AsRef<[u8]> for Received {
 pub struct NetSubscriber {
     stream: String,
     type_name: String,
-    subscriber:
-        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    subscriber: SampleQueue,
     _presence: zenoh::liveliness::LivelinessToken,
 }
 

@@ -6,7 +6,6 @@
 use super::{Launch, setup_err};
 use crate::executor::RunError;
 use dallebot_shm::net::Net;
-use dallebot_shm::zenoh::{self, Wait};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
@@ -136,11 +135,7 @@ pub(super) fn send<T: Serialize + DeserializeOwned>(
     key: &str,
     message: &Envelope<T>,
 ) -> Result<(), RunError> {
-    net.session()
-        .put(key.to_owned(), message.to_bytes())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(|e| setup_err(format!("zenoh: cannot send to `{key}`: {e}")))
+    net.put(key, message.to_bytes()).map_err(setup_err)
 }
 
 /// Where a daemon listens for commands.

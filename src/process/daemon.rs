@@ -13,7 +13,6 @@ use crate::executor::RunError;
 use crossbeam_channel::{Receiver, Sender};
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::{Net, NetConfig};
-use dallebot_shm::zenoh::Wait;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,27 +42,20 @@ pub fn daemon(
     })
     .map_err(setup_err)?;
     let commands = net
-        .session()
-        .declare_subscriber(daemon_commands_key(machine))
-        .wait()
-        .map_err(|e| setup_err(format!("zenoh: cannot receive commands: {e}")))?;
+        .listen(&daemon_commands_key(machine))
+        .map_err(setup_err)?;
     // Announced after subscribing: a coordinator that sees the daemon can command it.
-    let _token = net
-        .session()
-        .liveliness()
-        .declare_token(daemon_token(machine))
-        .wait()
-        .map_err(|e| setup_err(format!("zenoh: cannot announce the daemon: {e}")))?;
+    let _token = net.announce(&daemon_token(machine)).map_err(setup_err)?;
     eprintln!(
         "dallebot daemon {VERSION}: machine `{machine}`, listening on {}",
         listen.join(", ")
     );
     let runs: Runs = Arc::default();
     while !stop.load(Ordering::Relaxed) {
-        let Ok(Some(sample)) = commands.recv_timeout(POLL) else {
+        let Ok(Some((_, bytes))) = commands.recv_timeout(POLL) else {
             continue;
         };
-        let command = match Envelope::<ToDaemon>::from_bytes(&sample.payload().to_bytes()) {
+        let command = match Envelope::<ToDaemon>::from_bytes(&bytes) {
             Ok(c) => c,
             Err(e) => {
                 eprintln!("daemon `{machine}`: ignoring a command: {e}");

@@ -13,11 +13,7 @@ use super::{POLL, ProcessOptions, READY_TIMEOUT, VERSION, launch_for, setup_err}
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
-use dallebot_shm::net::Net;
-use dallebot_shm::zenoh::Wait;
-use dallebot_shm::zenoh::handlers::FifoChannelHandler;
-use dallebot_shm::zenoh::pubsub::Subscriber;
-use dallebot_shm::zenoh::sample::{Sample, SampleKind};
+use dallebot_shm::net::{Net, NetInbox, NetWatch};
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
@@ -115,23 +111,16 @@ struct Machines<'a> {
     df: &'a Dataflow,
     run: &'a str,
     net: &'a Net,
-    liveness: Subscriber<FifoChannelHandler<Sample>>,
-    statuses: Subscriber<FifoChannelHandler<Sample>>,
+    liveness: NetWatch,
+    statuses: NetInbox,
 }
 
 impl<'a> Machines<'a> {
     fn follow(df: &'a Dataflow, run: &'a str, net: &'a Net) -> Result<Machines<'a>, RunError> {
-        let liveness = net
-            .session()
-            .liveliness()
-            .declare_subscriber("dallebot-daemon/**")
-            .wait()
-            .map_err(|e| setup_err(format!("zenoh: cannot watch the daemons: {e}")))?;
+        let liveness = net.watch("dallebot-daemon/**").map_err(setup_err)?;
         let statuses = net
-            .session()
-            .declare_subscriber(daemon_status_key(run, "*"))
-            .wait()
-            .map_err(|e| setup_err(format!("zenoh: cannot follow the run: {e}")))?;
+            .listen(&daemon_status_key(run, "*"))
+            .map_err(setup_err)?;
         Ok(Machines {
             df,
             run,
@@ -169,21 +158,18 @@ impl<'a> Machines<'a> {
 
     /// A machine that went away is an error; otherwise the next status within one poll.
     fn watch(&self, phase: &str) -> Result<Option<(String, FromDaemon)>, RunError> {
-        if let Ok(Some(s)) = self.liveness.recv_timeout(Duration::ZERO)
-            && s.kind() == SampleKind::Delete
-        {
-            let key = s.key_expr().as_str();
+        if let Some(key) = self.liveness.gone() {
             let m = key.split('/').nth(1).unwrap_or("?");
             return Err(setup_err(format!(
                 "machine `{m}` stopped answering ({phase})"
             )));
         }
-        let Ok(Some(s)) = self.statuses.recv_timeout(POLL) else {
+        let Ok(Some((key, bytes))) = self.statuses.recv_timeout(POLL) else {
             return Ok(None);
         };
-        let status = Envelope::<FromDaemon>::from_bytes(&s.payload().to_bytes())
+        let status = Envelope::<FromDaemon>::from_bytes(&bytes)
             .map_err(|e| setup_err(format!("a daemon's status: {e}")))?;
-        let machine = s.key_expr().as_str().rsplit('/').next().unwrap_or("");
+        let machine = key.rsplit('/').next().unwrap_or("");
         Ok(Some((machine.to_owned(), status.body)))
     }
 
