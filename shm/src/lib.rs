@@ -14,6 +14,7 @@ use std::fmt;
 pub mod frame;
 pub mod ipc;
 pub mod net;
+pub mod transport;
 pub mod wire;
 pub use frame::{Encoding, Frame, FrameHeader, FrameView};
 

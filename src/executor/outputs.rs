@@ -4,9 +4,9 @@
 use super::{Event, Message, RunError};
 use crate::dataflow::Node;
 use crate::digest::StreamDigest;
+use bytes::Bytes;
 use crossbeam_channel::Sender;
-use dallebot_shm::ipc;
-use dallebot_shm::net::NetPublisher;
+use dallebot_shm::transport::StreamSender;
 use dallebot_shm::wire::{WireEvent, WireHeader};
 use dallebot_shm::{EncodedPayload, Envelope, Time};
 use rand::Rng;
@@ -15,46 +15,35 @@ use rand_chacha::rand_core::SeedableRng;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// Where an output's messages go: a node thread of this process, or another process's
-/// subscriber through shared memory.
+/// Where an output's messages go: a node thread of this process, or the subscribers of
+/// another process or machine through a transport's sending end.
 pub(crate) enum Sink {
     Local(Sender<Event>),
-    /// Subscribers on this host.
-    Shm(Arc<ipc::Publisher>),
-    /// Subscribers on other machines.
-    Net(Arc<NetPublisher>),
+    Remote(Arc<dyn StreamSender>),
 }
 
 impl Sink {
     pub(crate) fn send(&self, event: Event) -> Result<(), String> {
-        let header = || match &event {
-            Event::Message(m) => WireHeader::for_message(&m.header, m.payload.len()),
-            Event::Watermark(w) => WireHeader::for_event(&WireEvent::Watermark(*w)),
-            Event::End => WireHeader::for_event(&WireEvent::End),
-        };
-        let payload: &[u8] = match &event {
-            Event::Message(m) => &m.payload,
-            _ => &[],
-        };
         match self {
             // A subscriber that has ended needs nothing more.
             Sink::Local(tx) => {
                 let _ = tx.send(event);
                 Ok(())
             }
-            Sink::Shm(p) => p
-                .send_parts(header(), payload)
-                .map(|_| ())
-                .map_err(|e| e.to_string()),
-            Sink::Net(p) => p
-                .send_parts(
-                    header(),
-                    match &event {
-                        Event::Message(m) => m.payload.clone(),
-                        _ => bytes::Bytes::new(),
-                    },
-                )
-                .map_err(|e| e.to_string()),
+            Sink::Remote(p) => {
+                let none = Bytes::new();
+                let (header, payload) = match &event {
+                    Event::Message(m) => (
+                        WireHeader::for_message(&m.header, m.payload.len()),
+                        &m.payload,
+                    ),
+                    Event::Watermark(w) => {
+                        (WireHeader::for_event(&WireEvent::Watermark(*w)), &none)
+                    }
+                    Event::End => (WireHeader::for_event(&WireEvent::End), &none),
+                };
+                p.send_parts(header, payload).map_err(|e| e.to_string())
+            }
         }
     }
 }

@@ -1,15 +1,16 @@
-//! The receiving end of a stream in a process: shared memory from a producer on the same
-//! machine, zenoh from one on another.
+//! The one place that decides which transport carries a stream between processes: shared
+//! memory between processes of one machine, zenoh between machines. Past this, the
+//! runtime sees only the transport seam's traits.
 
-use super::placement::{Placement, presence_key, stream_key};
+use super::placement::{Placement, presence_key, presence_pattern, stream_key};
 use super::setup_err;
 use crate::dataflow::{Dataflow, StreamRef};
-use crate::executor::{Event, RunError};
+use crate::executor::{Event, RunError, Sink};
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::Net;
+use dallebot_shm::transport::StreamReceiver;
 use dallebot_shm::wire::WireEvent;
 use std::sync::Arc;
-use std::time::Duration;
 
 pub(super) fn to_event(ev: WireEvent) -> Event {
     match ev {
@@ -19,20 +20,8 @@ pub(super) fn to_event(ev: WireEvent) -> Event {
     }
 }
 
-/// Either end of a stream's receiving side.
-pub(super) enum Incoming {
-    Shm(Box<dallebot_shm::ipc::Subscriber>),
-    Net(dallebot_shm::net::NetSubscriber),
-}
-
-impl Incoming {
-    pub(super) fn recv_timeout(&self, t: Duration) -> Result<Option<WireEvent>, String> {
-        match self {
-            Incoming::Shm(s) => s.recv_timeout(t).map_err(|e| e.to_string()),
-            Incoming::Net(s) => s.recv_timeout(t).map_err(|e| e.to_string()),
-        }
-    }
-}
+/// A stream's receiving end in this process, whichever transport carries it.
+pub(super) type Incoming = Box<dyn StreamReceiver>;
 
 /// One run's view of the transports of a process: enough to open any stream's end.
 pub(super) struct Ends<'a> {
@@ -61,7 +50,7 @@ pub(super) fn incoming(
                 place.shape(df, s),
             )
             .map_err(setup_err)?;
-        Ok(Incoming::Shm(Box::new(sub)))
+        Ok(Box::new(sub))
     } else {
         let net = net.ok_or_else(|| setup_err("a stream from another machine needs zenoh"))?;
         let sub = net
@@ -72,6 +61,37 @@ pub(super) fn incoming(
                 &presence_key(run, df, s, who),
             )
             .map_err(setup_err)?;
-        Ok(Incoming::Net(sub))
+        Ok(Box::new(sub))
     }
+}
+
+/// Remote subscribers a producer waits for: their presence pattern and how many.
+pub(super) type RemoteSubscribers = (String, usize);
+
+/// The sending ends of `s` from its producer: shared memory when a consumer is on the
+/// producer's machine, zenoh when one is on another; with zenoh, the presence pattern and
+/// how many remote subscribers to wait for.
+pub(super) fn outgoing(
+    e: &Ends<'_>,
+    s: StreamRef,
+) -> Result<(Vec<Sink>, Option<RemoteSubscribers>), RunError> {
+    let (df, place) = (e.df, e.place);
+    let mut out = Vec::new();
+    if place.local_consumers(df, s) > 0 {
+        let p = e
+            .domain
+            .publisher(&stream_key(df, s), place.shape(df, s))
+            .map_err(setup_err)?;
+        out.push(Sink::Remote(Arc::new(p)));
+    }
+    let n = place.remote_consumers(df, s);
+    if n == 0 {
+        return Ok((out, None));
+    }
+    let net = e
+        .net
+        .ok_or_else(|| setup_err("a stream to another machine needs zenoh"))?;
+    let p = net.publisher(&stream_key(df, s)).map_err(setup_err)?;
+    out.push(Sink::Remote(Arc::new(p)));
+    Ok((out, Some((presence_pattern(e.run, df, s), n))))
 }

@@ -38,7 +38,7 @@ impl Listeners {
                     let mut digest = StreamDigest::default();
                     let mut messages = Vec::new();
                     loop {
-                        match sub.recv_timeout(POLL)? {
+                        match sub.recv_timeout(POLL).map_err(|e| e.to_string())? {
                             Some(WireEvent::Message(e)) => {
                                 let m = Arc::new(e);
                                 digest.update(&m);
@@ -102,9 +102,7 @@ pub(super) fn subscribe_all(
 /// it is ready), so that nothing sent from `start` on is lost.
 pub(super) fn connect_all(subs: &[Incoming]) -> Result<(), RunError> {
     for sub in subs {
-        if let Incoming::Shm(s) = sub {
-            s.connect(READY_TIMEOUT).map_err(setup_err)?;
-        }
+        sub.connect(READY_TIMEOUT).map_err(setup_err)?;
     }
     Ok(())
 }

@@ -2,9 +2,9 @@
 //! memory or on zenoh, told by its launcher when to start and stop.
 
 use super::control::{Envelope, FromNode, ToNode};
-use super::ends::{Ends, Incoming, incoming, to_event};
+use super::ends::{Ends, RemoteSubscribers, incoming, outgoing, to_event};
 use super::launch::client_config;
-use super::placement::{domain_id, presence_pattern, stream_key};
+use super::placement::domain_id;
 use super::{Launch, POLL, READY_TIMEOUT, setup_err};
 use crate::dataflow::{Dataflow, Input, StreamRef};
 use crate::descriptor::QueueMode;
@@ -131,35 +131,22 @@ fn needs_net(df: &Dataflow, launch: &Launch, index: usize) -> bool {
 /// The node's publishers: shared memory for consumers on this machine, zenoh for those on
 /// others. Also returns, per remote stream, the presence pattern and how many remote
 /// subscribers to wait for.
-#[allow(clippy::type_complexity)]
 fn open_outputs(
     ends: &Ends<'_>,
     index: usize,
-) -> Result<(Vec<Vec<Sink>>, Vec<(String, usize)>), RunError> {
-    let (df, place) = (ends.df, ends.place);
+) -> Result<(Vec<Vec<Sink>>, Vec<RemoteSubscribers>), RunError> {
     let mut sinks = Vec::new();
     let mut remote = Vec::new();
-    for output in 0..df.nodes[index].spec.outputs.len() {
-        let s = StreamRef {
-            node: index,
-            output,
-        };
-        let mut out = Vec::new();
-        if place.local_consumers(df, s) > 0 {
-            let p = ends
-                .domain
-                .publisher(&stream_key(df, s), place.shape(df, s))
-                .map_err(setup_err)?;
-            out.push(Sink::Shm(Arc::new(p)));
-        }
-        let n = place.remote_consumers(df, s);
-        if n > 0 {
-            let net = ends.net.expect("opened for remote streams");
-            let p = net.publisher(&stream_key(df, s)).map_err(setup_err)?;
-            out.push(Sink::Net(Arc::new(p)));
-            remote.push((presence_pattern(ends.run, df, s), n));
-        }
+    for output in 0..ends.df.nodes[index].spec.outputs.len() {
+        let (out, waiting) = outgoing(
+            ends,
+            StreamRef {
+                node: index,
+                output,
+            },
+        )?;
         sinks.push(out);
+        remote.extend(waiting);
     }
     Ok((sinks, remote))
 }
@@ -174,9 +161,7 @@ fn open_input(
 ) -> Result<Receiver<Event>, RunError> {
     let who = format!("{node_id}-{}", input.name);
     let sub = incoming(ends, input.from, here, &who)?;
-    if let Incoming::Shm(s) = &sub {
-        s.connect(READY_TIMEOUT).map_err(setup_err)?;
-    }
+    sub.connect(READY_TIMEOUT).map_err(setup_err)?;
     let (tx, rx) = if input.feedback.is_some() || input.mode == QueueMode::Lossy {
         crossbeam_channel::unbounded()
     } else {
