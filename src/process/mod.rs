@@ -2,10 +2,10 @@
 //! machines with zenoh between them and a daemon per machine.
 //!
 //! The roles, a module each: [`placement`] (where each node runs, and what follows for
-//! every stream), [`control`] (the typed messages between the roles), [`launcher`] (the node
-//! processes of one machine), [`local`] (the coordinator of a run on one machine),
-//! [`machines`] (the coordinator of a run across machines), [`daemon`] (a machine's server
-//! of deployed runs) and [`node`] (the node process itself).
+//! every stream), [`control`] (the typed messages between the roles), `launcher` (the node
+//! processes of one machine), `local` (the coordinator of a run on one machine),
+//! `machines` (the coordinator of a run across machines), `daemon` (a machine's server
+//! of deployed runs) and `node` (the node process itself).
 //!
 //! A node process says it is ready once its ports exist and its subscribers are connected
 //! (so nothing sent later is lost), then waits for the start; a stop ends its sources early;
