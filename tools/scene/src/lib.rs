@@ -2,9 +2,9 @@
 //!
 //! This crate owns the object vocabulary ([`Class`]), procedurally drawn instances of each
 //! class in a real and a "generated" style ([`instance`]), the pinhole camera above the table
-//! ([`camera`]), the renderer of RGB, depth and per-object masks ([`render`]) and random
-//! scenes from a seed ([`synth`]). Everything is a pure function of its inputs and seed, so
-//! tests compare against known poses and the dataflow can use it as a camera.
+//! ([`camera`]), the renderer of RGB, depth and per-object masks ([`render`](mod@render))
+//! and random scenes from a seed ([`synth`]). Everything is a pure function of its inputs
+//! and seed, so tests compare against known poses and the dataflow can use it as a camera.
 //!
 //! It depends on no other dallebot crate and must not depend on the runtime or the
 //! operators: it is a test tool, not the world.
