@@ -62,31 +62,32 @@ fn read(path: &Path) -> Result<Vec<u8>, ImageFileError> {
 
 /// Decodes a colour image from its bytes; `name` says where they came from in errors.
 pub fn decode_colour(bytes: &[u8], name: &str) -> Result<RgbImage, ImageFileError> {
-    let (img, _) = decode(bytes, name)?;
+    let img = decode(bytes, name, format_of(bytes, name)?)?;
     // to_rgb8 replicates grey, scales 16-bit samples to 8 and drops alpha.
     Ok(img.to_rgb8())
 }
 
 /// Decodes a depth image from its bytes; `name` says where they came from in errors.
 pub fn decode_depth(bytes: &[u8], name: &str) -> Result<Depth, ImageFileError> {
-    let (img, format) = decode(bytes, name)?;
     let not_depth = |found: String| ImageFileError::NotDepth {
         path: name.to_owned(),
         found,
     };
+    let format = format_of(bytes, name)?;
     if format != ImageFormat::Png {
-        // JPEG and lossy WebP change values, and neither holds 16 bits.
+        // JPEG and lossy WebP change values, and neither holds 16 bits: refused before
+        // anything is decoded.
         return Err(not_depth(format!("a {} image", name_of(format))));
     }
-    match img {
+    match decode(bytes, name, format)? {
         DynamicImage::ImageLuma16(d) => Ok(d),
         DynamicImage::ImageLuma8(_) => Err(not_depth("an 8-bit greyscale PNG".into())),
         other => Err(not_depth(format!("a colour PNG ({:?})", other.color()))),
     }
 }
 
-/// Decodes JPEG, PNG or WebP by content and turns it upright.
-fn decode(bytes: &[u8], name: &str) -> Result<(DynamicImage, ImageFormat), ImageFileError> {
+/// The format of an image file by its content: JPEG, PNG or WebP, or why not.
+fn format_of(bytes: &[u8], name: &str) -> Result<ImageFormat, ImageFileError> {
     if bytes.is_empty() {
         return Err(ImageFileError::Empty { path: name.into() });
     }
@@ -94,15 +95,17 @@ fn decode(bytes: &[u8], name: &str) -> Result<(DynamicImage, ImageFormat), Image
         path: name.into(),
         start: describe_start(bytes),
     })?;
-    if !matches!(
-        format,
-        ImageFormat::Jpeg | ImageFormat::Png | ImageFormat::WebP
-    ) {
-        return Err(ImageFileError::UnsupportedFormat {
+    match format {
+        ImageFormat::Jpeg | ImageFormat::Png | ImageFormat::WebP => Ok(format),
+        _ => Err(ImageFileError::UnsupportedFormat {
             path: name.into(),
             format,
-        });
+        }),
     }
+}
+
+/// Decodes an image of a known format and turns it upright.
+fn decode(bytes: &[u8], name: &str, format: ImageFormat) -> Result<DynamicImage, ImageFileError> {
     let damaged = |detail: String| ImageFileError::Damaged {
         path: name.into(),
         format,
@@ -120,7 +123,7 @@ fn decode(bytes: &[u8], name: &str) -> Result<(DynamicImage, ImageFormat), Image
         .map_err(|e| damaged(format!("its orientation (EXIF): {e}")))?;
     let mut img = DynamicImage::from_decoder(decoder).map_err(|e| damaged(e.to_string()))?;
     img.apply_orientation(orientation);
-    Ok((img, format))
+    Ok(img)
 }
 
 /// A format's name as people write it.

@@ -21,34 +21,32 @@ use std::time::Instant;
 /// The whole node process: reads the descriptor and launch files, runs the node and tells
 /// the launcher how it ended. Returns whether it succeeded.
 pub fn node_process(descriptor: &Path, launch: &Path, node_id: &str) -> bool {
-    let ran = load(descriptor, launch).and_then(|(df, launch)| {
-        let drops = node_main(&df, &launch, node_id)?;
-        Ok((launch.run, drops))
+    let launch = read_launch(launch);
+    // A launch file that cannot be read has no run id; the launcher hears the failure all
+    // the same (it reads its own node's stdout).
+    let run = launch.as_ref().map(|l| l.run.clone()).unwrap_or_default();
+    let ran = launch.and_then(|launch| {
+        let text = read(descriptor)?;
+        let df = launch.dataflow(&descriptor.display().to_string(), &text)?;
+        node_main(&df, &launch, node_id)
     });
-    let (run, said) = match ran {
-        Ok((run, drops)) => (run, FromNode::Done { drops }),
-        // The run id is in the launch file; a launcher hears its node's lines whatever the
-        // envelope's run says.
-        Err(e) => (
-            String::new(),
-            FromNode::Failed {
-                error: e.to_string(),
-            },
-        ),
+    let said = match ran {
+        Ok(drops) => FromNode::Done { drops },
+        Err(e) => FromNode::Failed {
+            error: e.to_string(),
+        },
     };
     let ok = matches!(said, FromNode::Done { .. });
     println!("{}", Envelope::new(&run, node_id, said).to_line());
     ok
 }
 
-fn load(descriptor: &Path, launch: &Path) -> Result<(Dataflow, Launch), RunError> {
-    let read = |p: &Path| {
-        std::fs::read_to_string(p).map_err(|e| setup_err(format!("reading {}: {e}", p.display())))
-    };
-    let launch: Launch = serde_json::from_str(&read(launch)?)
-        .map_err(|e| setup_err(format!("{}: {e}", launch.display())))?;
-    let df = launch.dataflow(&descriptor.display().to_string(), &read(descriptor)?)?;
-    Ok((df, launch))
+fn read(path: &Path) -> Result<String, RunError> {
+    std::fs::read_to_string(path).map_err(|e| setup_err(format!("reading {}: {e}", path.display())))
+}
+
+fn read_launch(path: &Path) -> Result<Launch, RunError> {
+    serde_json::from_str(&read(path)?).map_err(|e| setup_err(format!("{}: {e}", path.display())))
 }
 
 /// Runs one node: opens its ports, says it is ready, waits for the start and runs it to
