@@ -48,6 +48,9 @@ pub enum RecordedRunError {
         #[source]
         RunError,
     ),
+    /// A run without a recording failed (from [`run_maybe_recorded`]).
+    #[error(transparent)]
+    Unrecorded(RunError),
 }
 
 /// Runs `df` in-process and records every stream to `path`. A failed run still leaves a
@@ -70,7 +73,7 @@ pub fn run_maybe_recorded(
 ) -> Result<RunReport, RecordedRunError> {
     match record {
         Some(path) => record_with(df, path, RecordOptions::default(), run),
-        None => Ok(run(None)?),
+        None => run(None).map_err(RecordedRunError::Unrecorded),
     }
 }
 

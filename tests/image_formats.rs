@@ -193,6 +193,8 @@ fn broken_image_files_are_errors_that_name_the_file() {
     let exits_2 = |o: &Output, parts: &[&str]| {
         assert_clear_failure(o, parts);
         assert_eq!(o.status.code(), Some(2), "{}", stderr(o));
+        // Nothing was recorded, so the error speaks of no recording.
+        assert!(!stderr(o).contains("recording"), "{}", stderr(o));
     };
     exits_2(&plan(&cut, &out, &[]), &["cut.jpg", "cut short"]);
     exits_2(
