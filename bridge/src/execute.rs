@@ -6,10 +6,11 @@
 use crate::config::Config;
 use crate::limits::CYCLE;
 use crate::motion::{Event, EventKind, MotionGenerator, StopReason};
-use crate::plan::{self, Plan, Rejection, ValidPlan};
+use crate::plan::{self, Rejection, ValidPlan};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;
 use crate::waypoints::{self, Phase, Waypoint};
+use dallebot_types::Plan;
 use serde::{Deserialize, Serialize};
 
 /// Why a plan did not run to its end.

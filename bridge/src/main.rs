@@ -6,13 +6,14 @@ use clap::{Parser, Subcommand};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::{Abort, Outcome, execute, execute_valid};
 use dallebot_bridge::franka::FrankaArm;
-use dallebot_bridge::plan::{self, Plan};
+use dallebot_bridge::plan;
 use dallebot_bridge::robot::TraceSample;
 use dallebot_bridge::sim::{Pacing, SimPanda};
 use dallebot_bridge::suction::{
     FrankaVacuum, SerialValve, SuctionDevice, SuctionThread, ValveProtocol,
 };
 use dallebot_bridge::trace;
+use dallebot_types::Plan;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;

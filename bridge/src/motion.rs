@@ -512,19 +512,20 @@ impl MotionGenerator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::{Plan, Pose, Step, validate};
+    use crate::plan::validate;
     use crate::waypoints::expand;
+    use dallebot_types::{Plan, PlanStep, Pose3};
 
     fn waypoints(config: &Config) -> Vec<Waypoint> {
-        let step = Step {
+        let step = PlanStep {
             object: 0,
-            pick: Pose {
+            pick: Pose3 {
                 x: 0.4,
                 y: 0.2,
                 z: 0.02,
                 yaw: 0.0,
             },
-            place: Pose {
+            place: Pose3 {
                 x: 0.5,
                 y: -0.2,
                 z: 0.02,
@@ -535,8 +536,8 @@ mod tests {
         expand(
             &validate(
                 Plan {
-                    objects: vec![],
                     steps: vec![step],
+                    ..Plan::default()
                 },
                 config,
             )

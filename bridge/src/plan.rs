@@ -1,54 +1,12 @@
 //! Plan intake and validation, on the non-realtime side: a plan reaches the arm only as a
 //! `ValidPlan`, and a plan that fails any check moves nothing and says which step and why.
+//! The schema is `dallebot_types::plan`, the one the pipeline writes.
 
 use crate::config::Config;
+use dallebot_types::{Plan, PlanStep, Pose3, wrap_angle};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::fmt;
-
-/// A suction point in the base frame: metres, yaw in radians (counter-clockwise from above).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Pose {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub yaw: f64,
-}
-
-/// One pick-and-place, as plan.json writes it.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Step {
-    pub object: usize,
-    pub pick: Pose,
-    pub place: Pose,
-    #[serde(default)]
-    pub intermediate: bool,
-}
-
-/// The objects' labels, for reports (the rest of plan.json's objects is the pipeline's).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ObjectInfo {
-    pub id: usize,
-    #[serde(default)]
-    pub label: String,
-}
-
-/// A plan in the pipeline's plan.json format (fields the bridge does not use are ignored).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Plan {
-    #[serde(default)]
-    pub objects: Vec<ObjectInfo>,
-    pub steps: Vec<Step>,
-}
-
-impl Plan {
-    pub fn label(&self, object: usize) -> &str {
-        self.objects
-            .iter()
-            .find(|o| o.id == object)
-            .map_or("", |o| o.label.as_str())
-    }
-}
 
 /// Why a plan was refused.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -196,12 +154,6 @@ pub fn parse(bytes: &[u8]) -> Result<Plan, Rejection> {
     })
 }
 
-/// `angle` wrapped into (-pi, pi].
-pub fn wrap(angle: f64) -> f64 {
-    let a = angle.rem_euclid(2.0 * PI);
-    if a > PI { a - 2.0 * PI } else { a }
-}
-
 /// Checks every step of a plan against the settings, in order.
 pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
     if plan.steps.len() > MAX_STEPS {
@@ -222,7 +174,7 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
         for (name, pose) in [("pick", &step.pick), ("place", &step.place)] {
             check_pose(name, pose, config).map_err(reject)?;
         }
-        let rotation = wrap(step.place.yaw - step.pick.yaw);
+        let rotation = wrap_angle(step.place.yaw - step.pick.yaw);
         // A NaN (not expected after the checks above) is refused too.
         if rotation.is_nan() || rotation.abs() > config.max_rotation {
             return Err(reject(Reason::RotationTooLarge {
@@ -236,7 +188,7 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
             return Err(reject(Reason::EmptyStep));
         }
         let same =
-            |s: &&Step| s.object == step.object && s.pick == step.pick && s.place == step.place;
+            |s: &&PlanStep| s.object == step.object && s.pick == step.pick && s.place == step.place;
         if let Some(of) = plan.steps[..i].iter().position(|s| same(&s)) {
             return Err(reject(Reason::DuplicateStep { of }));
         }
@@ -275,7 +227,7 @@ pub fn validate(plan: Plan, config: &Config) -> Result<ValidPlan, Rejection> {
     Ok(ValidPlan { plan, rotations })
 }
 
-fn check_pose(name: &str, pose: &Pose, config: &Config) -> Result<(), Reason> {
+fn check_pose(name: &str, pose: &Pose3, config: &Config) -> Result<(), Reason> {
     let fields = [
         ("x", pose.x),
         ("y", pose.y),
@@ -349,12 +301,12 @@ fn planar(a: [f64; 3], b: [f64; 3]) -> f64 {
 mod tests {
     use super::*;
 
-    fn pose(x: f64, y: f64, yaw: f64) -> Pose {
-        Pose { x, y, z: 0.02, yaw }
+    fn pose(x: f64, y: f64, yaw: f64) -> Pose3 {
+        Pose3 { x, y, z: 0.02, yaw }
     }
 
-    fn step(object: usize, pick: Pose, place: Pose) -> Step {
-        Step {
+    fn step(object: usize, pick: Pose3, place: Pose3) -> PlanStep {
+        PlanStep {
             object,
             pick,
             place,
@@ -362,10 +314,10 @@ mod tests {
         }
     }
 
-    fn plan(steps: Vec<Step>) -> Plan {
+    fn plan(steps: Vec<PlanStep>) -> Plan {
         Plan {
-            objects: vec![],
             steps,
+            ..Plan::default()
         }
     }
 

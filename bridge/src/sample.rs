@@ -3,7 +3,7 @@
 //! (some set aside first), so that where every object must end is known.
 
 use crate::config::Config;
-use crate::plan::{Plan, Pose, Step};
+use dallebot_types::{Plan, PlanStep, Pose3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -26,7 +26,7 @@ pub fn random_plan(seed: u64, max_objects: usize, config: &Config) -> Plan {
     for object in 0..n {
         let z = rng.random_range(0.0..0.12);
         let start = free(&mut rng);
-        let mut at = Pose {
+        let mut at = Pose3 {
             x: start[0],
             y: start[1],
             z,
@@ -36,13 +36,13 @@ pub fn random_plan(seed: u64, max_objects: usize, config: &Config) -> Plan {
         let moves = if rng.random_bool(1.0 / 3.0) { 2 } else { 1 };
         for _ in 0..moves {
             let goal = free(&mut rng);
-            let place = Pose {
+            let place = Pose3 {
                 x: goal[0],
                 y: goal[1],
                 z,
                 yaw: rng.random_range(-3.1..3.1),
             };
-            steps.push(Step {
+            steps.push(PlanStep {
                 object,
                 pick: at,
                 place,
@@ -52,8 +52,8 @@ pub fn random_plan(seed: u64, max_objects: usize, config: &Config) -> Plan {
         }
     }
     Plan {
-        objects: vec![],
         steps,
+        ..Plan::default()
     }
 }
 

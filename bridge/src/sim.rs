@@ -6,9 +6,9 @@
 use crate::limits::CYCLE;
 use crate::limits::{self, Differentiator, PANDA, Violation};
 use crate::motion::{CycleInput, MotionGenerator};
-use crate::plan::Plan;
 use crate::robot::{Arm, RobotError, TraceSample};
 use crate::stats::LoopStats;
+use dallebot_types::Plan;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -58,7 +58,7 @@ pub fn expand(plan: &ValidPlan, config: &Config) -> Vec<Waypoint> {
 /// The waypoints of one step.
 pub fn step_waypoints(
     index: u32,
-    step: &crate::plan::Step,
+    step: &dallebot_types::PlanStep,
     rotation: f64,
     config: &Config,
 ) -> [Waypoint; 6] {
@@ -174,7 +174,8 @@ pub fn home(config: &Config, step: u32) -> Waypoint {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::{Plan, Pose, Step, validate};
+    use crate::plan::validate;
+    use dallebot_types::{Plan, PlanStep, Pose3};
 
     #[test]
     fn a_step_descends_grips_lifts_turns_and_releases() {
@@ -182,15 +183,15 @@ mod tests {
             approach_height: 0.08,
             ..Config::default()
         };
-        let step = Step {
+        let step = PlanStep {
             object: 3,
-            pick: Pose {
+            pick: Pose3 {
                 x: 0.4,
                 y: 0.1,
                 z: 0.02,
                 yaw: 0.2,
             },
-            place: Pose {
+            place: Pose3 {
                 x: 0.5,
                 y: -0.1,
                 z: 0.03,
@@ -200,8 +201,8 @@ mod tests {
         };
         let plan = validate(
             Plan {
-                objects: vec![],
                 steps: vec![step],
+                ..Plan::default()
             },
             &config,
         )

@@ -3,9 +3,9 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::limits::PANDA;
-use dallebot_bridge::plan::Plan;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::trace;
+use dallebot_types::Plan;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

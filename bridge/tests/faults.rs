@@ -4,21 +4,21 @@
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::{Abort, Outcome, execute};
 use dallebot_bridge::motion::{EventKind, StopReason};
-use dallebot_bridge::plan::{Plan, Pose, Step, wrap};
 use dallebot_bridge::robot::Arm;
 use dallebot_bridge::sim::SimPanda;
 use dallebot_bridge::waypoints::Phase;
+use dallebot_types::{Plan, PlanObject, PlanStep, Pose3, wrap_angle};
 
 fn plan() -> Plan {
-    let step = |object, from: [f64; 2], to: [f64; 2]| Step {
+    let step = |object, from: [f64; 2], to: [f64; 2]| PlanStep {
         object,
-        pick: Pose {
+        pick: Pose3 {
             x: from[0],
             y: from[1],
             z: 0.03,
             yaw: 0.3,
         },
-        place: Pose {
+        place: Pose3 {
             x: to[0],
             y: to[1],
             z: 0.03,
@@ -28,19 +28,22 @@ fn plan() -> Plan {
     };
     Plan {
         objects: vec![
-            dallebot_bridge::plan::ObjectInfo {
+            PlanObject {
                 id: 0,
                 label: "mug".into(),
+                ..PlanObject::default()
             },
-            dallebot_bridge::plan::ObjectInfo {
+            PlanObject {
                 id: 1,
                 label: "fork".into(),
+                ..PlanObject::default()
             },
         ],
         steps: vec![
             step(0, [0.35, 0.25], [0.6, -0.25]),
             step(1, [0.5, 0.1], [0.4, -0.1]),
         ],
+        ..Plan::default()
     }
 }
 
@@ -163,7 +166,7 @@ fn a_robot_error_mid_transfer_is_recovered_once_and_the_plan_completes() {
         let o = arm.objects.iter().find(|o| o.id == step.object).unwrap();
         let p = step.place;
         assert!((o.pose[0] - p.x).hypot(o.pose[1] - p.y) < 1e-3);
-        assert!(wrap(o.pose[3] - p.yaw).abs() < 0.5f64.to_radians());
+        assert!(wrap_angle(o.pose[3] - p.yaw).abs() < 0.5f64.to_radians());
     }
 }
 

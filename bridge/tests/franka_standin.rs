@@ -5,12 +5,12 @@
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
 use dallebot_bridge::franka::{FrankaArm, ee_matrix, tip_pose};
-use dallebot_bridge::plan::{Plan, Pose, Step};
 use dallebot_bridge::robot::Arm;
 use dallebot_bridge::sim::SimPanda;
 use dallebot_bridge::suction::{FrankaVacuum, SuctionThread};
 use dallebot_franka::standin::{self, Plant};
 use dallebot_franka::{ErrorKind, Robot, VacuumGripper};
+use dallebot_types::{Plan, PlanStep, Pose3};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -73,16 +73,15 @@ impl Plant for SimPlant {
 
 fn plan() -> Plan {
     Plan {
-        objects: vec![],
-        steps: vec![Step {
+        steps: vec![PlanStep {
             object: 0,
-            pick: Pose {
+            pick: Pose3 {
                 x: 0.40,
                 y: 0.05,
                 z: 0.02,
                 yaw: 0.2,
             },
-            place: Pose {
+            place: Pose3 {
                 x: 0.45,
                 y: -0.05,
                 z: 0.02,
@@ -90,6 +89,7 @@ fn plan() -> Plan {
             },
             intermediate: false,
         }],
+        ..Plan::default()
     }
 }
 

@@ -3,10 +3,11 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::{Abort, execute};
-use dallebot_bridge::plan::{self, Plan, Pose, Rejection};
+use dallebot_bridge::plan::{self, Rejection};
 use dallebot_bridge::robot::Arm;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::sim::SimPanda;
+use dallebot_types::{Plan, Pose3};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -17,7 +18,7 @@ enum Message {
     Plan(Plan),
 }
 
-fn field(pose: &mut Pose, k: usize) -> &mut f64 {
+fn field(pose: &mut Pose3, k: usize) -> &mut f64 {
     match k % 4 {
         0 => &mut pose.x,
         1 => &mut pose.y,
@@ -111,8 +112,8 @@ fn adversarial(i: u64, config: &Config) -> Message {
         10 => {
             // Contradictory: the object is picked again where it was before it moved.
             let again = plan.steps[k];
-            plan.steps.push(dallebot_bridge::plan::Step {
-                place: Pose {
+            plan.steps.push(dallebot_types::PlanStep {
+                place: Pose3 {
                     x: 0.45,
                     y: 0.0,
                     ..again.place
@@ -124,8 +125,8 @@ fn adversarial(i: u64, config: &Config) -> Message {
         _ => {
             let steps = vec![plan.steps[0]; plan::MAX_STEPS + 1 + rng.random_range(0..10)];
             Message::Plan(Plan {
-                objects: vec![],
                 steps,
+                ..Plan::default()
             })
         }
     }

@@ -2,9 +2,9 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
-use dallebot_bridge::plan::{Plan, wrap};
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::sim::SimPanda;
+use dallebot_types::{Plan, wrap_angle};
 
 /// Where each object of a plan must end: the place of its last step.
 fn expected(plan: &Plan) -> Vec<(usize, [f64; 4])> {
@@ -49,7 +49,7 @@ fn run(seed: u64, config: &Config) -> Seen {
         let d = (o.pose[0] - goal[0])
             .hypot(o.pose[1] - goal[1])
             .hypot(o.pose[2] - goal[2]);
-        let turn = wrap(o.pose[3] - goal[3]).abs();
+        let turn = wrap_angle(o.pose[3] - goal[3]).abs();
         assert!(
             d <= 1e-3 && turn <= 0.5f64.to_radians(),
             "seed {seed}: object {id} off by {d} m, {turn} rad"

@@ -7,7 +7,8 @@
 use criterion::Criterion;
 use dallebot_operators::eval::draw_alone;
 use dallebot_operators::pose;
-use dallebot_scene::{Class, Instance, Pose2, Style};
+use dallebot_scene::{Class, Instance, Style};
+use dallebot_types::Pose2;
 use rand::SeedableRng;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -16,9 +17,9 @@ fn pair(
     class: Class,
 ) -> (
     image::RgbImage,
-    dallebot_operators::mask::Mask,
+    dallebot_types::Mask,
     image::RgbImage,
-    dallebot_operators::mask::Mask,
+    dallebot_types::Mask,
 ) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let real = Instance::random(class, Style::Real, &mut rng);

@@ -6,9 +6,9 @@
 //! synthesiser, in both its real and generated styles, so that the embedding is stable
 //! across the change of appearance between a real object and its imagined twin.
 
-use crate::mask::Mask;
 use dallebot_scene::Class;
 use dallebot_scene::instance::{Instance, Style};
+use dallebot_types::Mask;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
@@ -153,12 +153,12 @@ fn prototype(class: Class, style: Style, seed: u64) -> (RgbImage, Mask) {
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let inst = Instance::random(class, style, &mut rng);
-    let m_per_px = dallebot_scene::Camera::paper_default().metres_per_pixel();
+    let m_per_px = dallebot_types::Camera::paper_default().metres_per_pixel();
     let (hl, hw) = inst.half_extents();
     let theta = 0.37 + seed as f64 * 0.9;
     let r = ((hl.hypot(hw) / m_per_px).ceil() as u32) + 3;
     let side = 2 * r;
-    let pose = dallebot_scene::Pose2 {
+    let pose = dallebot_types::Pose2 {
         x: 0.0,
         y: 0.0,
         theta,

@@ -4,14 +4,15 @@
 //! and the integration tests hold them to the acceptance thresholds.
 
 use crate::imagine::{Imaginer, Procedural, Request};
-use crate::mask::Mask;
 use crate::pose;
 use crate::prompt::{MaskParams, Region, inpaint_mask};
 use crate::segment::{self, Segmentation};
 use crate::select::{self, Seen};
 use dallebot_scene::instance::{Instance, Style};
 use dallebot_scene::synth::{self, Options};
-use dallebot_scene::{Class, Pose2, Rendered, Scene};
+use dallebot_scene::{Class, Rendered, Scene};
+use dallebot_types::Mask;
+use dallebot_types::{Pose2, wrap_angle};
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -298,7 +299,7 @@ pub struct PoseReport {
 
 /// An instance drawn alone at `pose` on a plain table, 700 x 700 px of 0.54 m.
 pub fn draw_alone(inst: &Instance, pose: Pose2) -> (RgbImage, Mask) {
-    let m = dallebot_scene::Camera::paper_default().metres_per_pixel();
+    let m = dallebot_types::Camera::paper_default().metres_per_pixel();
     let surface = |u: u32, v: u32| {
         let x = (u as f64 + 0.5 - 350.0) * m;
         let y = -(v as f64 + 0.5 - 350.0) * m;
@@ -312,10 +313,6 @@ pub fn draw_alone(inst: &Instance, pose: Pose2) -> (RgbImage, Mask) {
     let mask =
         Mask::from_fn(700, 700, |u, v| surface(u, v).is_some()).expect("the object is in view");
     (img, mask)
-}
-
-fn wrap(a: f64) -> f64 {
-    (a + PI).rem_euclid(2.0 * PI) - PI
 }
 
 /// Pose estimation on `n` pairs of a real instance and its restyled, rescaled twin at
@@ -344,11 +341,11 @@ pub fn evaluate_pose(seed: u64, n: usize) -> PoseReport {
         let (cu, cv) = ma.centroid();
         let (oa, ob) = (px(a), px(b));
         let (dx, dy) = ((cu - oa.0) * scale, -(cv - oa.1) * scale);
-        let d = wrap(b.theta - a.theta);
+        let d = wrap_angle(b.theta - a.theta);
         let (s, c) = d.sin_cos();
         let truth = (ob.0 + c * dx - s * dy, ob.1 - (s * dx + c * dy));
         pos.push((t.goal_x - truth.0).hypot(t.goal_y - truth.1));
-        let e = wrap(t.rotation - d).abs();
+        let e = wrap_angle(t.rotation - d).abs();
         rot.push(e.to_degrees());
         if matches!(class, Class::Knife | Class::Fork | Class::Spoon) {
             r.cutlery += 1;

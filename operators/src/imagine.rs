@@ -8,10 +8,11 @@
 //! mistakes diffusion models make (a missing or an extra object, two objects overlapping),
 //! so that selection's filters are exercised.
 
-use crate::mask::Mask;
 use crate::prompt::InpaintMask;
+use dallebot_scene::Class;
 use dallebot_scene::instance::{Instance, Style};
-use dallebot_scene::{Class, Pose2};
+use dallebot_types::Mask;
+use dallebot_types::Pose2;
 use image::RgbImage;
 use rand::Rng;
 use serde::{Deserialize, Serialize};

@@ -2,20 +2,21 @@
 //! segmentation, description, prompting, imagination, selection, pose estimation, layout,
 //! projection and planning. Node glue for the dataflow lives beside them and stays thin.
 //!
-//! It depends on the node API and the message plane, on the arm bridge (the `arm` node runs
-//! plans on the simulated Panda) and on the scene synthesiser (for now the owner of the
-//! object vocabulary and the camera model). It must not depend on the runtime (`dallebot`)
-//! or choose a transport: nodes see only their context.
+//! It depends on the domain types (`dallebot-types`: camera, poses, masks, the plan), the
+//! node API and the message plane, on the arm bridge (the `arm` node runs plans on the
+//! simulated Panda) and on the scene synthesiser (the offline camera and generator draw its
+//! scenes). It must not depend on the runtime (`dallebot`) or choose a transport: nodes see
+//! only their context.
 
 // Pixel and channel loops index several parallel buffers at once; indices read clearer.
 #![allow(clippy::needless_range_loop)]
 
 pub mod describe;
+pub mod distance;
 pub mod eval;
 pub mod image_file;
 pub mod imagine;
 pub mod layout;
-pub mod mask;
 pub mod messages;
 pub mod nodes;
 pub mod plan;

@@ -1,13 +1,13 @@
 //! The messages the pipeline's nodes exchange (bincode payloads; images are frames).
 
 use crate::layout::Footprint;
-use crate::mask::Mask;
 use crate::pose::Transform;
-use crate::project::{Projector, WorldPose};
+use crate::project::Projector;
 use crate::prompt::InpaintMask;
 use crate::select::{Seen, Verdict};
-use dallebot_scene::{Intrinsics, Truth};
+use dallebot_scene::Truth;
 use dallebot_shm::frame::{Encoding, Frame};
+use dallebot_types::{Intrinsics, Mask, Plan, WorldPose};
 use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -114,52 +114,10 @@ pub struct Projected {
     pub grasp_height: Vec<f64>,
 }
 
-/// A pose in the robot's base frame with height: metres and radians.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Pose3 {
-    pub x: f64,
-    pub y: f64,
-    pub z: f64,
-    pub yaw: f64,
-}
-
-/// One object of the plan, in the plan.json format.
+/// The plan, as the `plan` node sends it (the same bytes as plan.json's schema in bincode).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanObject {
-    pub id: usize,
-    pub label: String,
-    pub movable: bool,
-    pub initial_px: PixelPoint,
-    pub goal_px: PixelPoint,
-    pub rotation: f64,
-    pub similarity: f32,
-    pub initial_world: WorldPose,
-    pub goal_world: WorldPose,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PixelPoint {
-    pub x: f64,
-    pub y: f64,
-}
-
-/// One pick-and-place step, in the plan.json format.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanStep {
-    pub object: usize,
-    pub pick: Pose3,
-    pub place: Pose3,
-    pub intermediate: bool,
-}
-
-/// The plan: what moves where, and in which order (plan.json).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Plan {
-    pub objects: Vec<PlanObject>,
-    pub steps: Vec<PlanStep>,
-    /// True when the world poses come from the documented default camera.
-    pub assumed_camera: bool,
-}
+#[serde(transparent)]
+pub struct Planned(pub Plan);
 
 /// What the arm did with the plan: the bridge's outcome, the commanded motion reduced for
 /// plots, and where the objects ended (simulated arm). Loop timing is not in it: it differs
@@ -186,7 +144,7 @@ dallebot_shm::bincode_payload!(
     Transforms => "dallebot/transforms";
     Layout => "dallebot/layout";
     Projected => "dallebot/projected";
-    Plan => "dallebot/plan";
+    Planned => "dallebot/plan";
     Executed => "dallebot/executed";
 );
 

@@ -4,7 +4,7 @@
 //! the mask allows (the suction cup's best seal).
 
 use crate::layout::{Bounds, Footprint, penetration};
-use crate::mask::Mask;
+use dallebot_types::Mask;
 use serde::{Deserialize, Serialize};
 
 /// One step: move `object` from one footprint to another (pixels).
@@ -159,7 +159,7 @@ fn free_place(
 /// The grasp point of a mask: the inside pixel farthest from the outside (ties: the first
 /// in row order), as a pixel centre, and that distance in pixels.
 pub fn grasp_point(mask: &Mask) -> ((f64, f64), f64) {
-    let dist = mask.inner_distance();
+    let dist = crate::distance::inner_distance(mask);
     let w = mask.width + 2;
     let (mut best, mut at) = (-1.0f32, (0u32, 0u32));
     for (k, &d) in dist.iter().enumerate() {

@@ -6,7 +6,7 @@
 //! Internally points use a y-up frame, `(u, -v)`, so that angles are counter-clockwise as
 //! the image is displayed.
 
-use crate::mask::Mask;
+use dallebot_types::{Mask, wrap_angle};
 use image::RgbImage;
 use kiddo::{KdTree, SquaredEuclidean};
 use serde::{Deserialize, Serialize};
@@ -122,17 +122,6 @@ fn rotate(p: [f64; 2], theta: f64, t: [f64; 2]) -> [f64; 2] {
     [c * p[0] - s * p[1] + t[0], s * p[0] + c * p[1] + t[1]]
 }
 
-fn wrap(a: f64) -> f64 {
-    let mut a = a % (2.0 * PI);
-    if a <= -PI {
-        a += 2.0 * PI;
-    }
-    if a > PI {
-        a -= 2.0 * PI;
-    }
-    a
-}
-
 /// Trimmed ICP of centred, scaled source points onto the target tree, from a start angle
 /// and the target centroid. Returns (angle, translation, trimmed RMS).
 fn icp(
@@ -160,7 +149,7 @@ fn icp(
         let b: Vec<[f64; 2]> = kept.iter().map(|&(_, _, j)| target[j]).collect();
         let new_rms = (kept.iter().map(|x| x.0).sum::<f64>() / kept.len() as f64).sqrt();
         let (nt, ntr) = procrustes(&a, &b);
-        let moved = (wrap(nt - theta)).abs() + (ntr[0] - t[0]).abs() + (ntr[1] - t[1]).abs();
+        let moved = (wrap_angle(nt - theta)).abs() + (ntr[0] - t[0]).abs() + (ntr[1] - t[1]).abs();
         theta = nt;
         t = ntr;
         if (rms - new_rms).abs() < 1e-4 && moved < 1e-3 {
@@ -169,7 +158,7 @@ fn icp(
         }
         rms = new_rms;
     }
-    (wrap(theta), t, rms)
+    (wrap_angle(theta), t, rms)
 }
 
 /// Luminance of a pixel, 0..1.
@@ -263,9 +252,9 @@ pub fn estimate(
     }
     // Starts: the four principal-axis alignments, and angles around the full turn.
     let mut starts: Vec<f64> = (0..4)
-        .map(|k| wrap(ag - ai + k as f64 * PI / 2.0))
+        .map(|k| wrap_angle(ag - ai + k as f64 * PI / 2.0))
         .collect();
-    starts.extend((0..p.starts).map(|k| wrap(k as f64 * 2.0 * PI / p.starts as f64 + 0.1)));
+    starts.extend((0..p.starts).map(|k| wrap_angle(k as f64 * 2.0 * PI / p.starts as f64 + 0.1)));
     // Coarse to fine: every start on a few points, then the distinct outcomes refined on
     // all of them (most starts fall into the same one or two minima).
     let coarse_src = thin(src.clone(), COARSE_POINTS);
@@ -277,7 +266,7 @@ pub fn estimate(
     for theta0 in starts {
         let (theta, t, rms) = icp(&coarse_src, &tree, &target, theta0, cgi, &coarse);
         let same = |o: &(f64, [f64; 2], f64)| {
-            wrap(o.0 - theta).abs() < SAME_ANGLE
+            wrap_angle(o.0 - theta).abs() < SAME_ANGLE
                 && (o.1[0] - t[0]).hypot(o.1[1] - t[1]) < SAME_SHIFT
         };
         if !outcomes.iter().any(same) {

@@ -3,7 +3,7 @@
 //! (hand-eye calibration) applied. Yaw is measured counter-clockwise seen from above
 //! (about the base's z, which points up).
 
-use dallebot_scene::Intrinsics;
+use dallebot_types::{Intrinsics, WorldPose};
 use image::{ImageBuffer, Luma};
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -139,14 +139,6 @@ pub fn fit_table_plane(
     refine(&inliers).ok_or(ProjectError::NoPlane)
 }
 
-/// A pose on the table in the robot's base frame: metres and radians.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct WorldPose {
-    pub x: f64,
-    pub y: f64,
-    pub yaw: f64,
-}
-
 /// Pixels to the robot base frame through the table plane.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Projector {
@@ -276,7 +268,7 @@ mod tests {
     #[test]
     fn an_empty_depth_image_is_a_clear_error() {
         let d = Depth::new(50, 50);
-        let k = dallebot_scene::Camera::paper_default().intrinsics;
+        let k = dallebot_types::Camera::paper_default().intrinsics;
         assert!(matches!(
             fit_table_plane(&d, &k, 0.003),
             Err(ProjectError::TooFewDepthPixels { .. })

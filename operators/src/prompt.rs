@@ -7,7 +7,7 @@
 //! table's edges, which ground the image) and frees everything else, in particular every
 //! movable object grown by a margin so that its shadow goes too.
 
-use crate::mask::Mask;
+use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage, Rgba, RgbaImage};
 use serde::{Deserialize, Serialize};
 

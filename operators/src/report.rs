@@ -5,6 +5,7 @@
 
 use crate::layout::Footprint;
 use crate::messages::*;
+use dallebot_types::Plan;
 use base64::Engine;
 use image::RgbImage;
 use std::fmt::Write as _;
@@ -188,7 +189,7 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
         if let Some(step) = p.plan.steps.iter().rev().find(|s| s.object == object.id) {
             let q = step.place;
             let off = (object.pose[0] - q.x).hypot(object.pose[1] - q.y) * 1e3;
-            let turn = dallebot_bridge::plan::wrap(object.pose[3] - q.yaw).to_degrees();
+            let turn = dallebot_types::wrap_angle(object.pose[3] - q.yaw).to_degrees();
             let _ = write!(
                 s,
                 "<tr><td>{} {}</td><td>{:.3}, {:.3}</td><td>{:.3}, {:.3}</td><td>{off:.2}</td><td>{turn:.2}</td></tr>",

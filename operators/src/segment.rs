@@ -12,7 +12,7 @@
 //! 4. Connected components; a component whose distance transform has two or more prominent
 //!    peaks (two touching apples) is split by growing those peaks back inside it.
 
-use crate::mask::Mask;
+use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage};
 use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{SMatrix, SVector};
@@ -491,7 +491,7 @@ fn refine_boundary(img: &RgbImage, fg: &mut [bool], table: &[bool], w: u32, h: u
 /// Splits a mask at necks between prominent distance-transform peaks; otherwise returns it.
 fn split(mask: &Mask, p: &Params) -> Vec<Mask> {
     let (w, h) = (mask.width + 2, mask.height + 2);
-    let dist = mask.inner_distance();
+    let dist = crate::distance::inner_distance(mask);
     let max = dist.iter().copied().fold(0.0, f32::max);
     // Sweep a level down from the top: at each level, the regions above it; two regions
     // whose peaks both rise `split_prominence` above the level are separate objects.

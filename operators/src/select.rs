@@ -4,8 +4,8 @@
 //! candidate with the best total similarity. Every decision is part of the result.
 
 use crate::describe::{Classical, Describer, cosine};
-use crate::mask::Mask;
 use crate::segment;
+use dallebot_types::Mask;
 use image::RgbImage;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
 use serde::{Deserialize, Serialize};

@@ -1,10 +1,9 @@
 //! The arm: the plan executed by the realtime bridge on the simulated Panda.
 
 use super::{param, param_err, param_from};
-use crate::messages::{Executed, Plan, Pose3};
+use crate::messages::{Executed, Planned};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
-use dallebot_bridge::plan as bridge_plan;
 use dallebot_bridge::sim::SimPanda;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
@@ -14,39 +13,9 @@ struct ArmNode {
     config: Config,
 }
 
-/// The pipeline's plan in the bridge's terms.
-pub fn bridge_plan(plan: &Plan) -> bridge_plan::Plan {
-    let pose = |p: &Pose3| bridge_plan::Pose {
-        x: p.x,
-        y: p.y,
-        z: p.z,
-        yaw: p.yaw,
-    };
-    bridge_plan::Plan {
-        objects: plan
-            .objects
-            .iter()
-            .map(|o| bridge_plan::ObjectInfo {
-                id: o.id,
-                label: o.label.clone(),
-            })
-            .collect(),
-        steps: plan
-            .steps
-            .iter()
-            .map(|s| bridge_plan::Step {
-                object: s.object,
-                pick: pose(&s.pick),
-                place: pose(&s.place),
-                intermediate: s.intermediate,
-            })
-            .collect(),
-    }
-}
-
 impl Operator for ArmNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let plan = bridge_plan(&ctx.require::<Plan>("plan")?);
+        let Planned(plan) = ctx.require::<Planned>("plan")?;
         let mut arm = SimPanda::new(self.config.home, SimPanda::objects_of(&plan));
         arm.record_trace();
         let mut outcome = execute(plan, &self.config, &mut arm);
@@ -79,7 +48,7 @@ pub(super) fn register(r: &mut Registry) {
     r.register(OperatorSpec {
         name: "bridge",
         summary: "the realtime arm bridge: validates the plan and executes it on the simulated Panda",
-        inputs: vec![PortSpec::of::<Plan>("plan")],
+        inputs: vec![PortSpec::of::<Planned>("plan")],
         outputs: vec![PortSpec::of::<Executed>("executed")],
         params: vec![
             param("backend", Text, Some("sim"), "`sim`: the simulated Panda (a real Panda runs through `dallebot-bridge`)"),

@@ -7,9 +7,9 @@ use crate::project;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, Params, PortSpec, Registry,
 };
-use dallebot_scene::Camera;
 use dallebot_scene::synth::{self, Options};
 use dallebot_shm::frame::Frame;
+use dallebot_types::Camera;
 use std::path::Path;
 
 /// Where the camera's images come from.
@@ -39,7 +39,7 @@ fn read_depth(path: &str) -> Result<project::Depth, String> {
 /// The documented default camera for an image of `w` x `h` pixels: looking straight down
 /// from 0.75 m, the image's width spanning 0.54 m of table.
 pub fn default_camera(w: u32, h: u32) -> Camera {
-    let mut c = Camera::top_down(0.54, w, dallebot_scene::camera::DEFAULT_HEIGHT);
+    let mut c = Camera::top_down(0.54, w, dallebot_types::camera::DEFAULT_HEIGHT);
     c.intrinsics.height = h;
     c.intrinsics.cy = h as f64 / 2.0;
     c

@@ -2,7 +2,6 @@
 
 use super::{failed, list, param, param_err, param_from, read_rgb};
 use crate::imagine::{Imaginer, Procedural, Request};
-use crate::mask::Mask;
 use crate::messages::{
     CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
 };
@@ -12,6 +11,7 @@ use dallebot_node::{
 };
 use dallebot_scene::Class;
 use dallebot_shm::frame::Frame;
+use dallebot_types::Mask;
 
 enum ImagineBackend {
     Procedural(Procedural),

@@ -8,7 +8,6 @@ mod perceive;
 mod place;
 mod report;
 
-pub use arm::bridge_plan;
 pub use camera::{default_camera, read_rgb};
 
 use dallebot_node::{OperatorError, ParamKind, ParamSpec, Registry};

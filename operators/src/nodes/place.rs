@@ -2,10 +2,9 @@
 
 use super::{failed, param, param_err, param_from};
 use crate::layout::{self, Footprint};
-use crate::mask::Mask;
 use crate::messages::{
-    CameraInfo, Described, Layout, PixelPoint, Plan, PlanObject, PlanStep, Pose3, Projected,
-    Selected, Transforms, frame_depth, frame_rgb, from_png,
+    CameraInfo, Described, Layout, Planned, Projected, Selected, Transforms, frame_depth,
+    frame_rgb, from_png,
 };
 use crate::plan;
 use crate::pose;
@@ -14,6 +13,7 @@ use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
 use dallebot_shm::frame::Frame;
+use dallebot_types::{Mask, PixelPoint, Plan, PlanObject, PlanStep, Pose3, wrap_angle};
 
 struct PoseNode(pose::Params);
 
@@ -235,7 +235,7 @@ impl Operator for PlanNode {
                     movable: o.movable,
                     initial_px: PixelPoint { x: i.x, y: i.y },
                     goal_px: PixelPoint { x: g.x, y: g.y },
-                    rotation: wrap(g.angle - i.angle),
+                    rotation: { use std::f64::consts::PI; (g.angle - i.angle + PI).rem_euclid(2.0 * PI) - PI },
                     similarity: s.matches[k].map_or(0.0, |j| verdict.similarity[k][j]),
                     initial_world: p.initial[k],
                     goal_world: p.goal[k],
@@ -271,18 +271,13 @@ impl Operator for PlanNode {
             .collect::<Result<Vec<_>, OperatorError>>()?;
         ctx.send(
             "plan",
-            &Plan {
+            &Planned(Plan {
                 objects,
                 steps,
                 assumed_camera: p.projector.assumed,
-            },
+            }),
         )
     }
-}
-
-fn wrap(a: f64) -> f64 {
-    use std::f64::consts::PI;
-    (a + PI).rem_euclid(2.0 * PI) - PI
 }
 
 pub(super) fn register(r: &mut Registry) {
@@ -348,7 +343,7 @@ pub(super) fn register(r: &mut Registry) {
             PortSpec::of::<Described>("described"),
             PortSpec::of::<Selected>("selected"),
         ],
-        outputs: vec![PortSpec::of::<Plan>("plan")],
+        outputs: vec![PortSpec::of::<Planned>("plan")],
         params: vec![param("gap", Float, Some("4"), "least distance between objects, pixels")],
         build: |p| Ok(Box::new(PlanNode { gap: p.f64("gap")? })),
     });

@@ -2,7 +2,7 @@
 
 use super::{failed, param};
 use crate::messages::{
-    CameraInfo, Candidates, Described, Executed, Layout, Plan, Projected, Prompted, Selected,
+    CameraInfo, Candidates, Described, Executed, Layout, Planned, Projected, Prompted, Selected,
     Transforms, frame_rgb,
 };
 use dallebot_node::{
@@ -27,7 +27,7 @@ impl Operator for ReportNode {
             selected: ctx.require("selected")?,
             transforms: ctx.require("transforms")?,
             layout: ctx.require("layout")?,
-            plan: ctx.require("plan")?,
+            plan: ctx.require::<Planned>("plan")?.0,
             projected: ctx.require("projected")?,
             executed: ctx.require("executed")?,
         };
@@ -42,7 +42,7 @@ pub(super) fn register(r: &mut Registry) {
         name: "report",
         summary: "sink: writes plan.json and a self-contained HTML report",
         inputs: vec![
-            PortSpec::of::<Plan>("plan"),
+            PortSpec::of::<Planned>("plan"),
             PortSpec::of::<Frame>("rgb"),
             PortSpec::of::<CameraInfo>("info"),
             PortSpec::of::<Described>("described"),

@@ -1,28 +1,27 @@
 //! Synthetic top-down tabletop scenes with ground truth.
 //!
-//! This crate owns the object vocabulary ([`Class`]), procedurally drawn instances of each
-//! class in a real and a "generated" style ([`instance`]), the pinhole camera above the table
-//! ([`camera`]), the renderer of RGB, depth and per-object masks ([`render`](mod@render))
-//! and random scenes from a seed ([`synth`]). Everything is a pure function of its inputs
-//! and seed, so tests compare against known poses and the dataflow can use it as a camera.
+//! This crate owns the synthesiser's vocabulary ([`Class`]: thirteen classes it can draw,
+//! named by the nouns the pipeline's open vocabulary uses), procedurally drawn instances of
+//! each class in a real and a "generated" style ([`instance`]), the renderer of RGB, depth
+//! and per-object masks from `dallebot_types`' pinhole camera ([`render`](mod@render)) and
+//! random scenes from a seed ([`synth`]). Everything is a pure function of its inputs and
+//! seed, so tests compare against known poses and the dataflow can use it as a camera.
 //!
-//! It depends on no other dallebot crate and must not depend on the runtime or the
-//! operators: it is a test tool, not the world.
+//! It depends only on `dallebot-types` and must not depend on the runtime or the operators:
+//! it is a test tool, not the world.
 
 // Pixel and channel loops index several parallel buffers at once; indices read clearer.
 #![allow(clippy::needless_range_loop)]
 
-pub mod camera;
 pub mod class;
 pub mod instance;
 pub mod noise;
 pub mod render;
 pub mod synth;
 
-pub use camera::{Camera, Intrinsics};
 pub use class::Class;
 pub use instance::{Instance, Style};
-pub use render::{Placed, Pose2, Rendered, Scene, Truth, render};
+pub use render::{Placed, Rendered, Scene, Truth, render};
 
 use std::path::Path;
 

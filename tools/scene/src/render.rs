@@ -6,35 +6,12 @@
 //! camera's ray through it meeting the table plane.
 
 use crate::Class;
-use crate::camera::Camera;
 use crate::instance::{Instance, Rgb};
 use crate::noise;
+use dallebot_types::{Camera, PixelPose, Pose2};
 use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
-
-/// A pose on the table plane: metres and radians in the table frame.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Pose2 {
-    pub x: f64,
-    pub y: f64,
-    pub theta: f64,
-}
-
-impl Pose2 {
-    /// A point of the object's frame in the table frame.
-    pub fn apply(&self, lx: f64, ly: f64) -> (f64, f64) {
-        let (s, c) = self.theta.sin_cos();
-        (self.x + c * lx - s * ly, self.y + s * lx + c * ly)
-    }
-
-    /// A point of the table frame in the object's frame.
-    pub fn inverse_apply(&self, x: f64, y: f64) -> (f64, f64) {
-        let (s, c) = self.theta.sin_cos();
-        let (dx, dy) = (x - self.x, y - self.y);
-        (c * dx + s * dy, -s * dx + c * dy)
-    }
-}
 
 /// The table's surface finish.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -95,13 +72,6 @@ pub struct Truth {
     /// Centroid and area of the visible mask, pixels.
     pub centroid: (f64, f64),
     pub area: u64,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PixelPose {
-    pub u: f64,
-    pub v: f64,
-    pub theta: f64,
 }
 
 pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;

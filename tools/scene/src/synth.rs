@@ -2,9 +2,9 @@
 //! mix), their instances, a table, and poses without overlaps.
 
 use crate::Class;
-use crate::camera::Camera;
 use crate::instance::{Instance, Style};
-use crate::render::{Finish, Placed, Pose2, Scene, Table};
+use crate::render::{Finish, Placed, Scene, Table};
+use dallebot_types::{Camera, Pose2};
 use rand::Rng;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -244,7 +244,11 @@ pub fn place(
 /// A random initial (disorganised) scene from `seed`.
 pub fn random_scene(seed: u64, options: &Options) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let camera = Camera::top_down(options.table_m, options.px, crate::camera::DEFAULT_HEIGHT);
+    let camera = Camera::top_down(
+        options.table_m,
+        options.px,
+        dallebot_types::camera::DEFAULT_HEIGHT,
+    );
     loop {
         let kind = options.kind.unwrap_or_else(|| {
             [Kind::Dining, Kind::Fruit, Kind::Desk, Kind::Mixed][rng.random_range(0..4)]

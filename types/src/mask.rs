@@ -169,26 +169,6 @@ impl Mask {
         out
     }
 
-    /// Each pixel's distance to the nearest outside pixel, over the box grown by a one-pixel
-    /// margin (row-major, `width + 2` wide).
-    pub fn inner_distance(&self) -> Vec<f32> {
-        let outside = image::GrayImage::from_fn(self.width + 2, self.height + 2, |i, j| {
-            let inside = self.get(self.x as i64 + i as i64 - 1, self.y as i64 + j as i64 - 1);
-            image::Luma([if inside { 0 } else { 255 }])
-        });
-        imageproc::distance_transform::euclidean_squared_distance_transform(&outside)
-            .pixels()
-            .map(|q| (q.0[0] as f32).sqrt())
-            .collect()
-    }
-
-    /// The mask as a full `w` x `h` image (255 inside).
-    pub fn to_image(&self, w: u32, h: u32) -> image::GrayImage {
-        image::GrayImage::from_fn(w, h, |u, v| {
-            image::Luma([if self.get(u as i64, v as i64) { 255 } else { 0 }])
-        })
-    }
-
     /// Second moments: the orientation (radians, counter-clockwise as displayed) of the long
     /// axis and the standard deviations along and across it, pixels.
     pub fn principal_axes(&self) -> (f64, f64, f64) {
