@@ -7,11 +7,12 @@ use dallebot::dataflow::{Dataflow, Override};
 use dallebot::harness;
 
 fn fixture() -> dallebot::record::Recording {
-    let out = tempfile::tempdir().unwrap();
+    // A relative folder (tests run in the package root), so that the recorded overrides
+    // and the report node's message are the same on every machine and every regeneration.
     let set: Vec<Override> = [
-        "camera.seed=12".to_owned(),
-        "imagine.count=3".to_owned(),
-        format!("report.out={}", out.path().display()),
+        "camera.seed=12",
+        "imagine.count=3",
+        "report.out=target/pipeline-fixture-report",
     ]
     .iter()
     .map(|s| Override::parse(s).unwrap())

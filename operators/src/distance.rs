@@ -27,7 +27,7 @@ mod tests {
         let w = m.width as usize + 2;
         // Box 9 x 9 plus the margin: the centre pixel (5, 5) of the grown box is 5 from out.
         assert_eq!(d[5 * w + 5], 5.0);
-        assert_eq!(d[1 * w + 1], 1.0);
+        assert_eq!(d[w + 1], 1.0);
         assert_eq!(d[0], 0.0);
         assert_eq!(d.iter().cloned().fold(0.0, f32::max), 5.0);
     }

@@ -28,8 +28,8 @@ pub struct SegmentationReport {
     /// Scenes with at least one found object that matches nothing (IoU < 0.5 with all).
     pub scenes_with_false_objects: usize,
     pub mean_iou: f64,
-    /// (seed, class, IoU) of every object found with IoU < 0.9.
-    pub misses: Vec<(u64, Class, f64)>,
+    /// (seed, noun, IoU) of every object found with IoU < 0.9.
+    pub misses: Vec<(u64, String, f64)>,
 }
 
 impl SegmentationReport {
@@ -94,7 +94,7 @@ pub fn evaluate_segmentation(
             if iou >= 0.9 {
                 r.found += 1;
             } else {
-                r.misses.push((seed, view.truth[k].class, iou));
+                r.misses.push((seed, view.truth[k].noun.clone(), iou));
             }
         }
         let false_objects = seg
@@ -236,7 +236,7 @@ pub fn evaluate_selection(
                         Some(c)
                     }
                 })
-                .map(|(k, _)| view.truth[k].class)
+                .and_then(|(k, _)| Class::from_noun(&view.truth[k].noun))
         };
         match selection.chosen {
             Some(k) => {

@@ -5,9 +5,8 @@ use crate::pose::Transform;
 use crate::project::Projector;
 use crate::prompt::InpaintMask;
 use crate::select::{Seen, Verdict};
-use dallebot_scene::Truth;
 use dallebot_shm::frame::{Encoding, Frame};
-use dallebot_types::{Intrinsics, Mask, Plan, WorldPose};
+use dallebot_types::{Intrinsics, Mask, Plan, Truth, WorldPose};
 use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -134,7 +133,7 @@ pub struct Executed {
 }
 
 dallebot_shm::bincode_payload!(
-    CameraInfo => "dallebot/camera-info";
+    CameraInfo => "dallebot/camera-info", 2;
     Objects => "dallebot/objects";
     Described => "dallebot/described";
     Prompted => "dallebot/prompted";

@@ -23,11 +23,26 @@ fn article(noun: &str) -> &'static str {
     }
 }
 
+/// English plurals of the nouns a captioner gives for tabletop objects: the open vocabulary's
+/// rules and the irregular ones that occur on tables.
 fn plural(noun: &str) -> String {
-    if let Some(c) = dallebot_scene::Class::from_noun(noun) {
-        return c.plural().to_owned();
+    const IRREGULAR: [(&str, &str); 6] = [
+        ("knife", "knives"),
+        ("mouse", "mice"),
+        ("leaf", "leaves"),
+        ("loaf", "loaves"),
+        ("shelf", "shelves"),
+        ("person", "people"),
+    ];
+    if let Some((_, p)) = IRREGULAR.iter().find(|(s, _)| *s == noun) {
+        return (*p).to_owned();
     }
-    if noun.ends_with(['s', 'x']) || noun.ends_with("ch") || noun.ends_with("sh") {
+    if let Some(stem) = noun.strip_suffix('y')
+        && stem.ends_with(|c: char| c.is_ascii_alphabetic() && !"aeiou".contains(c))
+    {
+        return format!("{stem}ies");
+    }
+    if noun.ends_with(['s', 'x', 'z']) || noun.ends_with("ch") || noun.ends_with("sh") {
         format!("{noun}es")
     } else {
         format!("{noun}s")
@@ -216,6 +231,21 @@ mod tests {
             prompt(&nouns(&["knife", "knife", "knife"]), None, &[]),
             "Three knives, top-down"
         );
+    }
+
+    #[test]
+    fn nouns_outside_any_vocabulary_get_english_plurals() {
+        for (one, many) in [
+            ("cherry", "cherries"),
+            ("tray", "trays"),
+            ("glass", "glasses"),
+            ("box", "boxes"),
+            ("dish", "dishes"),
+            ("mouse", "mice"),
+            ("teapot", "teapots"),
+        ] {
+            assert_eq!(plural(one), many);
+        }
     }
 
     fn square(x: u32, y: u32, s: u32) -> Mask {

@@ -5,8 +5,8 @@
 
 use crate::layout::Footprint;
 use crate::messages::*;
-use dallebot_types::Plan;
 use base64::Engine;
+use dallebot_types::Plan;
 use image::RgbImage;
 use std::fmt::Write as _;
 use std::path::Path;

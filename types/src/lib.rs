@@ -12,8 +12,9 @@ pub mod camera;
 pub mod mask;
 pub mod plan;
 pub mod pose;
-
+pub mod truth;
 pub use camera::{Camera, Intrinsics};
 pub use mask::Mask;
 pub use plan::{PixelPoint, Plan, PlanObject, PlanStep};
 pub use pose::{PixelPose, Pose2, Pose3, WorldPose, wrap_angle};
+pub use truth::Truth;

@@ -235,7 +235,7 @@ impl Operator for PlanNode {
                     movable: o.movable,
                     initial_px: PixelPoint { x: i.x, y: i.y },
                     goal_px: PixelPoint { x: g.x, y: g.y },
-                    rotation: { use std::f64::consts::PI; (g.angle - i.angle + PI).rem_euclid(2.0 * PI) - PI },
+                    rotation: wrap_angle(g.angle - i.angle),
                     similarity: s.matches[k].map_or(0.0, |j| verdict.similarity[k][j]),
                     initial_world: p.initial[k],
                     goal_world: p.goal[k],

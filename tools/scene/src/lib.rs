@@ -21,7 +21,7 @@ pub mod synth;
 
 pub use class::Class;
 pub use instance::{Instance, Style};
-pub use render::{Placed, Rendered, Scene, Truth, render};
+pub use render::{Placed, Rendered, Scene, render};
 
 use std::path::Path;
 
@@ -32,7 +32,7 @@ pub enum WriteError {
 }
 
 /// Writes a rendered view to `dir`: `rgb.png`, `depth.png` (16-bit, millimetres),
-/// `camera.json` (intrinsics, camera-to-table pose), `truth.json` (per-object class, pose in
+/// `camera.json` (intrinsics, camera-to-table pose), `truth.json` (per-object noun, pose in
 /// metres and pixels, centroid, area) and `mask_<k>.png` per object.
 pub fn write(dir: &Path, scene: &Scene, view: &Rendered) -> Result<(), WriteError> {
     let fail = |p: &Path, e: &dyn std::fmt::Display| WriteError::Write {

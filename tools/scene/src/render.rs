@@ -5,10 +5,9 @@
 //! centimetres of height is neglected), so the geometry of every pixel is exactly the
 //! camera's ray through it meeting the table plane.
 
-use crate::Class;
 use crate::instance::{Instance, Rgb};
 use crate::noise;
-use dallebot_types::{Camera, PixelPose, Pose2};
+use dallebot_types::{Camera, PixelPose, Pose2, Truth};
 use image::{ImageBuffer, Luma, RgbImage};
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
@@ -58,20 +57,6 @@ pub struct Scene {
     pub table: Table,
     /// In drawing order: later objects lie on top of earlier ones.
     pub objects: Vec<Placed>,
-}
-
-/// An object's ground truth in a rendered view.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Truth {
-    pub class: Class,
-    pub movable: bool,
-    /// The object frame's pose in the table frame.
-    pub pose: Pose2,
-    /// The object frame's origin in pixels and its angle (counter-clockwise as displayed).
-    pub pixel: PixelPose,
-    /// Centroid and area of the visible mask, pixels.
-    pub centroid: (f64, f64),
-    pub area: u64,
 }
 
 pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
@@ -377,7 +362,7 @@ pub fn render(scene: &Scene) -> Rendered {
                 .project(Point3::new(o.pose.x, o.pose.y, 0.0))
                 .expect("objects lie below the camera");
             Truth {
-                class: o.instance.class,
+                noun: o.instance.class.noun().to_owned(),
                 movable: o.instance.movable,
                 pose: o.pose,
                 pixel: PixelPose {
@@ -409,6 +394,7 @@ fn to_u8(x: f32) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Class;
     use crate::instance::Style;
     use rand::SeedableRng;
 
