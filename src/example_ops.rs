@@ -19,6 +19,13 @@ pub struct Estimate {
 dallebot_shm::bincode_payload!(Estimate => "example/estimate");
 
 pub fn register(r: &mut Registry) {
+    sources(r);
+    arithmetic(r);
+    feedback(r);
+    checks_and_sinks(r);
+}
+
+fn sources(r: &mut Registry) {
     r.register(OperatorSpec {
         name: "counter",
         summary: "source: emits the tick number 0, 1, 2, ..",
@@ -39,8 +46,11 @@ pub fn register(r: &mut Registry) {
             doc: "the number to emit",
         }],
         build: |p| Ok(Box::new(Constant(p.f64("value")?))),
-    })
-    .register(OperatorSpec {
+    });
+}
+
+fn arithmetic(r: &mut Registry) {
+    r.register(OperatorSpec {
         name: "square",
         summary: "n -> n * n",
         inputs: vec![PortSpec::of::<u64>("n")],
@@ -72,8 +82,12 @@ pub fn register(r: &mut Registry) {
         outputs: vec![PortSpec::of::<f64>("total")],
         params: vec![],
         build: |_| Ok(Box::new(Sum)),
-    })
-    .register(OperatorSpec {
+    });
+}
+
+/// Newton's square root as a feedback loop: `converged` sends unfinished estimates back.
+fn feedback(r: &mut Registry) {
+    r.register(OperatorSpec {
         name: "newton",
         summary: "starts a square-root estimate for `value`, refines each `retry` once",
         inputs: vec![
@@ -105,8 +119,11 @@ pub fn register(r: &mut Registry) {
             }
             Ok(Box::new(Converged { tolerance }))
         },
-    })
-    .register(OperatorSpec {
+    });
+}
+
+fn checks_and_sinks(r: &mut Registry) {
+    r.register(OperatorSpec {
         name: "in_order",
         summary: "checks that tick numbers arrive one after another; optionally slow",
         inputs: vec![PortSpec::of::<u64>("n")],

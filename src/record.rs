@@ -120,6 +120,65 @@ pub fn versions() -> BTreeMap<String, String> {
     ])
 }
 
+/// The run's metadata: what replays it (descriptor, seed, overrides, parameters) and what
+/// made it (format and versions).
+fn run_metadata(df: &Dataflow) -> BTreeMap<String, String> {
+    let overrides: Vec<String> = df.overrides.iter().map(|o| o.to_string()).collect();
+    BTreeMap::from([
+        ("format".to_owned(), FORMAT_VERSION.to_owned()),
+        ("name".to_owned(), df.name.clone()),
+        ("seed".to_owned(), df.seed.to_string()),
+        ("descriptor".to_owned(), df.descriptor_text.clone()),
+        (
+            "overrides".to_owned(),
+            serde_json::to_string(&overrides).expect("json"),
+        ),
+        ("params".to_owned(), params_json(df).to_string()),
+        (
+            "versions".to_owned(),
+            serde_json::to_string(&versions()).expect("json"),
+        ),
+    ])
+}
+
+/// One schema per payload type and one channel per stream, in stream order.
+fn add_channels(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    df: &Dataflow,
+) -> Result<Vec<u16>, mcap::McapError> {
+    let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
+    let mut channels = Vec::new();
+    for s in df.streams() {
+        let node = &df.nodes[s.node];
+        let port = &node.spec.outputs[s.output];
+        let schema = match schemas.get(port.type_name) {
+            Some(id) => *id,
+            None => {
+                let id = writer.add_schema(
+                    port.type_name,
+                    "dallebot-payload",
+                    port.type_version.to_string().as_bytes(),
+                )?;
+                schemas.insert(port.type_name.to_owned(), id);
+                id
+            }
+        };
+        let metadata = BTreeMap::from([
+            ("node".to_owned(), node.id.clone()),
+            ("output".to_owned(), port.name.to_owned()),
+            ("type".to_owned(), port.type_name.to_owned()),
+            ("type_version".to_owned(), port.type_version.to_string()),
+        ]);
+        channels.push(writer.add_channel(
+            schema,
+            &node.stream(s.output),
+            MESSAGE_ENCODING,
+            &metadata,
+        )?);
+    }
+    Ok(channels)
+}
+
 impl Recorder {
     pub fn create(
         path: &Path,
@@ -149,59 +208,13 @@ impl Recorder {
             .chunk_size(Some(options.chunk_size))
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let overrides: Vec<String> = df.overrides.iter().map(|o| o.to_string()).collect();
-        let run = BTreeMap::from([
-            ("format".to_owned(), FORMAT_VERSION.to_owned()),
-            ("name".to_owned(), df.name.clone()),
-            ("seed".to_owned(), df.seed.to_string()),
-            ("descriptor".to_owned(), df.descriptor_text.clone()),
-            (
-                "overrides".to_owned(),
-                serde_json::to_string(&overrides).expect("json"),
-            ),
-            ("params".to_owned(), params_json(df).to_string()),
-            (
-                "versions".to_owned(),
-                serde_json::to_string(&versions()).expect("json"),
-            ),
-        ]);
         writer
             .write_metadata(&mcap::records::Metadata {
                 name: RUN_METADATA.into(),
-                metadata: run,
+                metadata: run_metadata(df),
             })
             .map_err(mcap_err)?;
-        let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
-        let mut channels = Vec::new();
-        for s in df.streams() {
-            let node = &df.nodes[s.node];
-            let port = &node.spec.outputs[s.output];
-            let schema = match schemas.get(port.type_name) {
-                Some(id) => *id,
-                None => {
-                    let id = writer
-                        .add_schema(
-                            port.type_name,
-                            "dallebot-payload",
-                            port.type_version.to_string().as_bytes(),
-                        )
-                        .map_err(mcap_err)?;
-                    schemas.insert(port.type_name.to_owned(), id);
-                    id
-                }
-            };
-            let metadata = BTreeMap::from([
-                ("node".to_owned(), node.id.clone()),
-                ("output".to_owned(), port.name.to_owned()),
-                ("type".to_owned(), port.type_name.to_owned()),
-                ("type_version".to_owned(), port.type_version.to_string()),
-            ]);
-            channels.push(
-                writer
-                    .add_channel(schema, &node.stream(s.output), MESSAGE_ENCODING, &metadata)
-                    .map_err(mcap_err)?,
-            );
-        }
+        let channels = add_channels(&mut writer, df).map_err(mcap_err)?;
         // Channels and metadata reach the disk before any message.
         writer.flush().map_err(mcap_err)?;
         Ok(Recorder {
@@ -312,6 +325,70 @@ pub struct Recording {
     pub reported_digest: Option<String>,
 }
 
+/// What a pass over a recording's records found so far.
+#[derive(Default)]
+struct Scanned {
+    run: Option<BTreeMap<String, String>>,
+    summary: Option<BTreeMap<String, String>>,
+    profile_ok: bool,
+    /// Channel id to index in `streams`.
+    channels: BTreeMap<u16, usize>,
+    streams: Vec<RecordedStream>,
+    complete: bool,
+    truncation: Option<String>,
+}
+
+impl Scanned {
+    /// Takes one record in: true at the data end; an error says why the file is not a
+    /// recording.
+    fn take(&mut self, record: mcap::records::Record) -> Result<bool, String> {
+        use mcap::records::Record;
+        match record {
+            Record::Header(h) => self.profile_ok = h.profile == PROFILE,
+            Record::Metadata(m) if m.name == RUN_METADATA => self.run = Some(m.metadata),
+            Record::Metadata(m) if m.name == SUMMARY_METADATA => self.summary = Some(m.metadata),
+            Record::Channel(c) => {
+                if c.message_encoding != MESSAGE_ENCODING {
+                    return Err(format!(
+                        "channel `{}` has message encoding `{}`",
+                        c.topic, c.message_encoding
+                    ));
+                }
+                if let std::collections::btree_map::Entry::Vacant(slot) = self.channels.entry(c.id)
+                {
+                    slot.insert(self.streams.len());
+                    self.streams.push(RecordedStream {
+                        name: c.topic.clone(),
+                        type_name: c.metadata.get("type").cloned().unwrap_or_default(),
+                        messages: Vec::new(),
+                        digest: StreamDigest::default(),
+                    });
+                }
+            }
+            Record::Message { header, data } => {
+                let Some(&k) = self.channels.get(&header.channel_id) else {
+                    return Err(format!(
+                        "a message on unknown channel {}",
+                        header.channel_id
+                    ));
+                };
+                let stream = &mut self.streams[k];
+                let env = Envelope::from_bytes(&data).map_err(|e| {
+                    format!("message {} of `{}`: {e}", header.sequence, stream.name)
+                })?;
+                stream.digest.update(&env);
+                stream.messages.push(Arc::new(env));
+            }
+            Record::DataEnd(_) => {
+                self.complete = true;
+                return Ok(true);
+            }
+            _ => {}
+        }
+        Ok(false)
+    }
+}
+
 impl Recording {
     pub fn open(path: &Path) -> Result<Recording, RecordError> {
         let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
@@ -336,66 +413,32 @@ impl Recording {
             enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
         )
         .map_err(|e| not(e.to_string()))?;
-        let mut run: Option<BTreeMap<String, String>> = None;
-        let mut summary: Option<BTreeMap<String, String>> = None;
-        let mut profile_ok = false;
-        let mut channels: BTreeMap<u16, usize> = BTreeMap::new();
-        let mut streams: Vec<RecordedStream> = Vec::new();
-        let mut complete = false;
-        let mut truncation = cut;
+        let mut found = Scanned {
+            truncation: cut,
+            ..Scanned::default()
+        };
         for record in reader {
-            let record = match record {
-                Ok(r) => r,
-                Err(e) => {
-                    truncation = Some(e.to_string());
-                    break;
-                }
-            };
-            use mcap::records::Record;
             match record {
-                Record::Header(h) => profile_ok = h.profile == PROFILE,
-                Record::Metadata(m) if m.name == RUN_METADATA => run = Some(m.metadata),
-                Record::Metadata(m) if m.name == SUMMARY_METADATA => summary = Some(m.metadata),
-                Record::Channel(c) => {
-                    if c.message_encoding != MESSAGE_ENCODING {
-                        return Err(not(format!(
-                            "channel `{}` has message encoding `{}`",
-                            c.topic, c.message_encoding
-                        )));
-                    }
-                    if let std::collections::btree_map::Entry::Vacant(slot) = channels.entry(c.id) {
-                        slot.insert(streams.len());
-                        streams.push(RecordedStream {
-                            name: c.topic.clone(),
-                            type_name: c.metadata.get("type").cloned().unwrap_or_default(),
-                            messages: Vec::new(),
-                            digest: StreamDigest::default(),
-                        });
+                Ok(r) => {
+                    if found.take(r).map_err(not)? {
+                        break;
                     }
                 }
-                Record::Message { header, data } => {
-                    let Some(&k) = channels.get(&header.channel_id) else {
-                        return Err(not(format!(
-                            "a message on unknown channel {}",
-                            header.channel_id
-                        )));
-                    };
-                    let env = Envelope::from_bytes(&data).map_err(|e| {
-                        not(format!(
-                            "message {} of `{}`: {e}",
-                            header.sequence, streams[k].name
-                        ))
-                    })?;
-                    streams[k].digest.update(&env);
-                    streams[k].messages.push(Arc::new(env));
-                }
-                Record::DataEnd(_) => {
-                    complete = true;
+                Err(e) => {
+                    found.truncation = Some(e.to_string());
                     break;
                 }
-                _ => {}
             }
         }
+        let Scanned {
+            run,
+            summary,
+            profile_ok,
+            streams,
+            complete,
+            truncation,
+            ..
+        } = found;
         if !profile_ok {
             return Err(not(format!("its MCAP profile is not `{PROFILE}`")));
         }

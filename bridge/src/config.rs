@@ -94,23 +94,22 @@ impl Config {
 
     /// Checks that the settings make sense together.
     pub fn check(&self) -> Result<(), ConfigError> {
-        let err = |field, value: f64, expected| {
-            Err(ConfigError {
-                field,
-                value: value.to_string(),
-                expected,
-            })
-        };
+        self.check_numbers()?;
+        self.check_geometry()
+    }
+
+    /// Fractions, positive durations and distances, timeouts a control cycle can keep.
+    fn check_numbers(&self) -> Result<(), ConfigError> {
         let fraction = |v: f64| v.is_finite() && v > 0.0 && v <= 1.0;
         if !fraction(self.limit_fraction) {
-            return err(
+            return invalid(
                 "limit_fraction",
                 self.limit_fraction,
                 "a fraction in (0, 1]",
             );
         }
         if !fraction(self.retry_fraction) {
-            return err(
+            return invalid(
                 "retry_fraction",
                 self.retry_fraction,
                 "a fraction in (0, 1]",
@@ -125,7 +124,7 @@ impl Config {
             ("reach", self.reach),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return err(field, v, "a positive number");
+                return invalid(field, v, "a positive number");
             }
         }
         for (field, v) in [
@@ -137,7 +136,7 @@ impl Config {
             ("max_rotation", self.max_rotation),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return err(field, v, "zero or a positive number");
+                return invalid(field, v, "zero or a positive number");
             }
         }
         // Timeouts shorter than a control cycle cannot be kept.
@@ -149,13 +148,18 @@ impl Config {
             ("heartbeat_timeout", self.heartbeat_timeout),
         ] {
             if v > 0.0 && v < 0.001 {
-                return err(field, v, "0 or at least 0.001 s (one control cycle)");
+                return invalid(field, v, "0 or at least 0.001 s (one control cycle)");
             }
         }
+        Ok(())
+    }
+
+    /// Motion the arm can stop, a workspace, the table and home as finite numbers.
+    fn check_geometry(&self) -> Result<(), ConfigError> {
         // The arm must be able to stop from the pass speed within the approach height.
         let a = self.limits().per_axis().max_acceleration[2];
         if self.pass_speed * self.pass_speed / a > 0.5 * self.approach_height {
-            return err(
+            return invalid(
                 "pass_speed",
                 self.pass_speed,
                 "slow enough to stop within half the approach height",
@@ -164,17 +168,25 @@ impl Config {
         let w = &self.workspace;
         for i in 0..3 {
             if !(w.min[i].is_finite() && w.max[i].is_finite() && w.min[i] < w.max[i]) {
-                return err("workspace", w.min[i], "min below max on every axis");
+                return invalid("workspace", w.min[i], "min below max on every axis");
             }
         }
         if !self.table_z.is_finite() {
-            return err("table_z", self.table_z, "a finite height");
+            return invalid("table_z", self.table_z, "a finite height");
         }
         if !self.home.iter().all(|v| v.is_finite()) {
-            return err("home", f64::NAN, "a finite pose");
+            return invalid("home", f64::NAN, "a finite pose");
         }
         Ok(())
     }
+}
+
+fn invalid(field: &'static str, value: f64, expected: &'static str) -> Result<(), ConfigError> {
+    Err(ConfigError {
+        field,
+        value: value.to_string(),
+        expected,
+    })
 }
 
 #[cfg(test)]

@@ -55,9 +55,6 @@ pub fn series(trace: &[TraceSample], window: usize) -> Series {
     s
 }
 
-/// Draws into a panel, given its value-to-pixel mapping.
-type PanelBody<'a> = dyn FnMut(&mut String, &dyn Fn(f64) -> f64) + 'a;
-
 const W: f64 = 900.0;
 const H: f64 = 150.0;
 const LEFT: f64 = 60.0;
@@ -73,88 +70,7 @@ pub fn svg(s: &Series, fraction: f64) -> String {
         out,
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{W}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"11\">"
     );
-    // Position: x, y, z in metres, with suction shaded.
-    let (lo, hi) = s
-        .position
-        .iter()
-        .flat_map(|p| &p[..3])
-        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
-    let (lo, hi) = if lo < hi { (lo, hi) } else { (0.0, 1.0) };
-    let mut panel = |k: usize, title: &str, lo: f64, hi: f64, body: &mut PanelBody| {
-        let top = 10.0 + k as f64 * (H + 20.0);
-        let y = move |v: f64| top + H - H * (v - lo) / (hi - lo);
-        let _ = write!(
-            out,
-            "<rect x=\"{LEFT}\" y=\"{top}\" width=\"{}\" height=\"{H}\" fill=\"none\" stroke=\"#999\"/>",
-            W - LEFT - 10.0
-        );
-        let _ = write!(
-            out,
-            "<text x=\"{}\" y=\"{}\">{title}</text>",
-            LEFT + 5.0,
-            top + 12.0
-        );
-        let _ = write!(
-            out,
-            "<text x=\"2\" y=\"{}\">{hi:.2}</text><text x=\"2\" y=\"{}\">{lo:.2}</text>",
-            top + 10.0,
-            top + H
-        );
-        body(&mut out, &y);
-    };
-    let line = |out: &mut String,
-                points: &mut dyn Iterator<Item = (f64, f64)>,
-                colour: &str,
-                dash: &str| {
-        let _ = write!(
-            out,
-            "<polyline fill=\"none\" stroke=\"{colour}\" stroke-dasharray=\"{dash}\" points=\""
-        );
-        for (px, py) in points {
-            let _ = write!(out, "{px:.1},{py:.1} ");
-        }
-        out.push_str("\"/>");
-    };
-    panel(
-        0,
-        "position (m): x blue, y green, z red; grey: suction on",
-        lo,
-        hi,
-        &mut |out, y| {
-            // Shade each span with suction on (one still on at the end runs to the end).
-            let mut start = None;
-            let on = s.suction.iter().chain(std::iter::once(&false));
-            for (i, &on) in on.enumerate() {
-                match (on, start) {
-                    (true, None) => start = Some(s.t[i]),
-                    (false, Some(t0)) => {
-                        let t1 = s.t.get(i).copied().unwrap_or(duration);
-                        let _ = write!(
-                            out,
-                            "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{H}\" fill=\"#ddd\"/>",
-                            x(t0),
-                            y(hi),
-                            x(t1) - x(t0)
-                        );
-                        start = None;
-                    }
-                    _ => {}
-                }
-            }
-            for (axis, colour) in [(0, "#1f77b4"), (1, "#2ca02c"), (2, "#d62728")] {
-                line(
-                    out,
-                    &mut s
-                        .t
-                        .iter()
-                        .zip(&s.position)
-                        .map(|(&t, p)| (x(t), y(p[axis]))),
-                    colour,
-                    "",
-                );
-            }
-        },
-    );
+    position_panel(&mut out, s, &x, duration);
     for (k, (name, values)) in [
         ("velocity", &s.velocity),
         ("acceleration", &s.acceleration),
@@ -166,32 +82,15 @@ pub fn svg(s: &Series, fraction: f64) -> String {
         let title = format!(
             "{name} / Panda limit: translation blue, rotation orange; red: limit; dashed: plan limit ({fraction})"
         );
-        panel(k + 1, &title, 0.0, 1.1, &mut |out, y| {
-            line(
-                out,
-                &mut [(x(0.0), y(1.0)), (x(duration), y(1.0))].into_iter(),
-                "#d00",
-                "",
-            );
-            line(
-                out,
-                &mut [(x(0.0), y(fraction)), (x(duration), y(fraction))].into_iter(),
-                "#888",
-                "4 3",
-            );
-            line(
-                out,
-                &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[0]))),
-                "#1f77b4",
-                "",
-            );
-            line(
-                out,
-                &mut s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[1]))),
-                "#ff7f0e",
-                "",
-            );
-        });
+        let top = panel(&mut out, k + 1, &title, 0.0, 1.1);
+        let y = |v: f64| value_y(top, 0.0, 1.1, v);
+        let ends = |v: f64| [(x(0.0), y(v)), (x(duration), y(v))];
+        line(&mut out, ends(1.0), "#d00", "");
+        line(&mut out, ends(fraction), "#888", "4 3");
+        for (c, colour) in [(0, "#1f77b4"), (1, "#ff7f0e")] {
+            let points = s.t.iter().zip(values.iter()).map(|(&t, v)| (x(t), y(v[c])));
+            line(&mut out, points, colour, "");
+        }
     }
     let _ = write!(
         out,
@@ -201,6 +100,85 @@ pub fn svg(s: &Series, fraction: f64) -> String {
         height - 1.0
     );
     out
+}
+
+/// Position: x, y, z in metres, with the spans of suction on shaded.
+fn position_panel(out: &mut String, s: &Series, x: &dyn Fn(f64) -> f64, duration: f64) {
+    let (lo, hi) = s
+        .position
+        .iter()
+        .flat_map(|p| &p[..3])
+        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    let (lo, hi) = if lo < hi { (lo, hi) } else { (0.0, 1.0) };
+    let title = "position (m): x blue, y green, z red; grey: suction on";
+    let top = panel(out, 0, title, lo, hi);
+    let y = |v: f64| value_y(top, lo, hi, v);
+    // Shade each span with suction on (one still on at the end runs to the end).
+    let mut start = None;
+    let on = s.suction.iter().chain(std::iter::once(&false));
+    for (i, &on) in on.enumerate() {
+        match (on, start) {
+            (true, None) => start = Some(s.t[i]),
+            (false, Some(t0)) => {
+                let t1 = s.t.get(i).copied().unwrap_or(duration);
+                let _ = write!(
+                    out,
+                    "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{H}\" fill=\"#ddd\"/>",
+                    x(t0),
+                    y(hi),
+                    x(t1) - x(t0)
+                );
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    for (axis, colour) in [(0, "#1f77b4"), (1, "#2ca02c"), (2, "#d62728")] {
+        let points =
+            s.t.iter()
+                .zip(&s.position)
+                .map(|(&t, p)| (x(t), y(p[axis])));
+        line(out, points, colour, "");
+    }
+}
+
+/// Panel `k`'s frame, title and value range; returns its top edge.
+fn panel(out: &mut String, k: usize, title: &str, lo: f64, hi: f64) -> f64 {
+    let top = 10.0 + k as f64 * (H + 20.0);
+    let _ = write!(
+        out,
+        "<rect x=\"{LEFT}\" y=\"{top}\" width=\"{}\" height=\"{H}\" fill=\"none\" stroke=\"#999\"/>",
+        W - LEFT - 10.0
+    );
+    let _ = write!(
+        out,
+        "<text x=\"{}\" y=\"{}\">{title}</text>",
+        LEFT + 5.0,
+        top + 12.0
+    );
+    let _ = write!(
+        out,
+        "<text x=\"2\" y=\"{}\">{hi:.2}</text><text x=\"2\" y=\"{}\">{lo:.2}</text>",
+        top + 10.0,
+        top + H
+    );
+    top
+}
+
+/// Where value `v` of a panel with top edge `top` and range `lo..hi` is drawn.
+fn value_y(top: f64, lo: f64, hi: f64, v: f64) -> f64 {
+    top + H - H * (v - lo) / (hi - lo)
+}
+
+fn line(out: &mut String, points: impl IntoIterator<Item = (f64, f64)>, colour: &str, dash: &str) {
+    let _ = write!(
+        out,
+        "<polyline fill=\"none\" stroke=\"{colour}\" stroke-dasharray=\"{dash}\" points=\""
+    );
+    for (px, py) in points {
+        let _ = write!(out, "{px:.1},{py:.1} ");
+    }
+    out.push_str("\"/>");
 }
 
 #[cfg(test)]

@@ -224,20 +224,7 @@ pub fn evaluate_selection(
         // Ground truth on both sides: the real object's class from the scene, the generated
         // one's from what the generator drew nearest its centroid.
         let truth = truth_masks(&view);
-        let real_class = |s: &Seen| {
-            truth
-                .iter()
-                .enumerate()
-                .filter_map(|(k, t)| t.as_ref().map(|t| (k, s.mask.iou(t))))
-                .fold(None, |b: Option<(usize, f64)>, c| {
-                    if b.is_some_and(|b| b.1 >= c.1) {
-                        b
-                    } else {
-                        Some(c)
-                    }
-                })
-                .and_then(|(k, _)| Class::from_noun(&view.truth[k].noun))
-        };
+        let real_class = |s: &Seen| truth_class(&view, &truth, s);
         match selection.chosen {
             Some(k) => {
                 for (i, m) in selection.verdicts[k].matches.iter().enumerate() {
@@ -284,6 +271,22 @@ pub fn evaluate_selection(
         progress(r.scenes);
     }
     r
+}
+
+/// The class of the scene's object that `s` overlaps most.
+fn truth_class(view: &Rendered, truth: &[Option<Mask>], s: &Seen) -> Option<Class> {
+    truth
+        .iter()
+        .enumerate()
+        .filter_map(|(k, t)| t.as_ref().map(|t| (k, s.mask.iou(t))))
+        .fold(None, |b: Option<(usize, f64)>, c| {
+            if b.is_some_and(|b| b.1 >= c.1) {
+                b
+            } else {
+                Some(c)
+            }
+        })
+        .and_then(|(k, _)| Class::from_noun(&view.truth[k].noun))
 }
 
 /// Pose figures.

@@ -108,6 +108,29 @@ fn take(left: &mut Vec<Class>, c: Class) -> bool {
     }
 }
 
+/// An arrangement being made: the parts of its name, the spots so far, the classes still
+/// to place, and what every part needs (sizes in pixels, the centre, the gap between
+/// objects).
+struct Draft<'a> {
+    size: &'a dyn Fn(Class) -> (f64, f64),
+    cu: f64,
+    cv: f64,
+    gap: f64,
+    left: Vec<Class>,
+    spots: Vec<Spot>,
+    name: Vec<&'static str>,
+}
+
+impl Draft<'_> {
+    fn take(&mut self, c: Class) -> bool {
+        take(&mut self.left, c)
+    }
+
+    fn put(&mut self, class: Class, u: f64, v: f64, theta: f64) {
+        self.spots.push(Spot { class, u, v, theta });
+    }
+}
+
 /// The arrangement a person would make of these objects: its name and the spots.
 fn arrange(
     req: &Request,
@@ -120,175 +143,178 @@ fn arrange(
         (u0 + u1) / 2.0 + rng.random_range(-15.0..15.0),
         (v0 + v1) / 2.0 + rng.random_range(-15.0..15.0),
     );
-    let mut left: Vec<Class> = req.movable.to_vec();
-    let mut spots = Vec::new();
-    let mut name = Vec::new();
+    let mut d = Draft {
+        size,
+        cu,
+        cv,
+        gap: 0.025 / mpp,
+        left: req.movable.to_vec(),
+        spots: Vec::new(),
+        name: Vec::new(),
+    };
     let has = |c: Class| req.movable.contains(&c);
-    let gap = 0.025 / mpp;
-
     if has(Class::Plate) && (has(Class::Fork) || has(Class::Knife) || has(Class::Spoon)) {
-        let left_handed = rng.random_bool(0.25);
-        name.push(if left_handed {
-            "place setting (left-handed)"
-        } else {
-            "place setting"
-        });
-        take(&mut left, Class::Plate);
-        let (pl, _) = size(Class::Plate);
-        spots.push(Spot {
-            class: Class::Plate,
-            u: cu,
-            v: cv,
-            theta: 0.0,
-        });
-        let side = if left_handed { -1.0 } else { 1.0 };
-        // Cutlery upright (head towards the top of the image), parallel.
-        let mut x_right = pl / 2.0 + gap;
-        let mut x_left = pl / 2.0 + gap;
-        for c in [Class::Knife, Class::Spoon] {
-            if take(&mut left, c) {
-                let (_, w) = size(c);
-                spots.push(Spot {
-                    class: c,
-                    u: cu + side * (x_right + w / 2.0),
-                    v: cv,
-                    theta: FRAC_PI_2,
-                });
-                x_right += w + gap;
-            }
-        }
-        while take(&mut left, Class::Fork) {
-            let (_, w) = size(Class::Fork);
-            spots.push(Spot {
-                class: Class::Fork,
-                u: cu - side * (x_left + w / 2.0),
-                v: cv,
-                theta: FRAC_PI_2,
-            });
-            x_left += w + gap;
-        }
-        for c in [Class::Mug, Class::Bowl] {
-            if take(&mut left, c) {
-                let (l, _) = size(c);
-                spots.push(Spot {
-                    class: c,
-                    u: cu + side * (pl / 2.0 + l / 2.0),
-                    v: cv - pl / 2.0 - l / 2.0 - gap,
-                    theta: 0.0,
-                });
-            }
-        }
+        place_setting(&mut d, rng.random_bool(0.25));
     } else if has(Class::Keyboard) {
-        name.push("desk");
-        take(&mut left, Class::Keyboard);
-        let (kl, kw) = size(Class::Keyboard);
-        let kv = cv + kw * 0.6;
-        spots.push(Spot {
-            class: Class::Keyboard,
-            u: cu,
-            v: kv,
-            theta: 0.0,
-        });
-        if take(&mut left, Class::Mouse) {
-            let (_, mw) = size(Class::Mouse);
-            spots.push(Spot {
-                class: Class::Mouse,
-                u: cu + kl / 2.0 + gap + mw / 2.0,
-                v: kv,
-                theta: FRAC_PI_2,
-            });
-        }
-        if take(&mut left, Class::Mug) {
-            let (ml, _) = size(Class::Mug);
-            spots.push(Spot {
-                class: Class::Mug,
-                u: cu + kl / 2.0 + ml / 2.0,
-                v: kv - kw / 2.0 - ml - gap,
-                theta: 0.0,
-            });
-        }
-        if take(&mut left, Class::Tablet) {
-            let (tl, tw) = size(Class::Tablet);
-            spots.push(Spot {
-                class: Class::Tablet,
-                u: cu - kl / 2.0 + tl / 2.0,
-                v: kv - kw / 2.0 - gap - tw / 2.0,
-                theta: 0.0,
-            });
+        desk(&mut d);
+    }
+    fruit_in_basket(&mut d, req.stationary, mpp);
+    line_up(&mut d, mpp);
+    let basket = d.name.contains(&"fruit in the basket");
+    let in_basket =
+        |s: &Spot| basket && matches!(s.class, Class::Apple | Class::Orange | Class::Banana);
+    // A person never lays things out exactly: a small tilt of the whole arrangement.
+    let tilt: f64 = rng.random_range(-0.08..0.08);
+    let mut spots = d.spots;
+    tilt_all(&mut spots, tilt, &in_basket);
+    keep_on_table(&mut spots, (u0, v0, u1, v1), d.gap * 0.5, size, &in_basket);
+    (d.name.join(" + "), spots)
+}
+
+/// A place setting: the plate in the middle, knife and spoon on one side and forks on the
+/// other, all upright and parallel, a mug or bowl above the plate on the knife's side.
+fn place_setting(d: &mut Draft, left_handed: bool) {
+    let (cu, cv, gap) = (d.cu, d.cv, d.gap);
+    d.name.push(if left_handed {
+        "place setting (left-handed)"
+    } else {
+        "place setting"
+    });
+    d.take(Class::Plate);
+    let (pl, _) = (d.size)(Class::Plate);
+    d.put(Class::Plate, cu, cv, 0.0);
+    let side = if left_handed { -1.0 } else { 1.0 };
+    // Cutlery upright (head towards the top of the image), parallel.
+    let mut x_right = pl / 2.0 + gap;
+    let mut x_left = pl / 2.0 + gap;
+    for c in [Class::Knife, Class::Spoon] {
+        if d.take(c) {
+            let (_, w) = (d.size)(c);
+            d.put(c, cu + side * (x_right + w / 2.0), cv, FRAC_PI_2);
+            x_right += w + gap;
         }
     }
-    // Fruit into a basket that stays where it is.
-    let fruit: Vec<Class> = left
+    while d.take(Class::Fork) {
+        let (_, w) = (d.size)(Class::Fork);
+        d.put(Class::Fork, cu - side * (x_left + w / 2.0), cv, FRAC_PI_2);
+        x_left += w + gap;
+    }
+    for c in [Class::Mug, Class::Bowl] {
+        if d.take(c) {
+            let (l, _) = (d.size)(c);
+            let (u, v) = (
+                cu + side * (pl / 2.0 + l / 2.0),
+                cv - pl / 2.0 - l / 2.0 - gap,
+            );
+            d.put(c, u, v, 0.0);
+        }
+    }
+}
+
+/// A desk: the keyboard below the centre, the mouse to its right, a mug above its right
+/// end and a tablet above its left end.
+fn desk(d: &mut Draft) {
+    let (cu, cv, gap) = (d.cu, d.cv, d.gap);
+    d.name.push("desk");
+    d.take(Class::Keyboard);
+    let (kl, kw) = (d.size)(Class::Keyboard);
+    let kv = cv + kw * 0.6;
+    d.put(Class::Keyboard, cu, kv, 0.0);
+    if d.take(Class::Mouse) {
+        let (_, mw) = (d.size)(Class::Mouse);
+        d.put(Class::Mouse, cu + kl / 2.0 + gap + mw / 2.0, kv, FRAC_PI_2);
+    }
+    if d.take(Class::Mug) {
+        let (ml, _) = (d.size)(Class::Mug);
+        d.put(
+            Class::Mug,
+            cu + kl / 2.0 + ml / 2.0,
+            kv - kw / 2.0 - ml - gap,
+            0.0,
+        );
+    }
+    if d.take(Class::Tablet) {
+        let (tl, tw) = (d.size)(Class::Tablet);
+        let (u, v) = (cu - kl / 2.0 + tl / 2.0, kv - kw / 2.0 - gap - tw / 2.0);
+        d.put(Class::Tablet, u, v, 0.0);
+    }
+}
+
+/// Fruit into a basket that stays where it is, in a row along the basket's long axis.
+fn fruit_in_basket(d: &mut Draft, stationary: &[(Class, &Mask)], mpp: f64) {
+    let fruit: Vec<Class> = d
+        .left
         .iter()
         .copied()
         .filter(|c| matches!(c, Class::Apple | Class::Orange | Class::Banana))
         .collect();
-    if let Some((_, basket)) = req
-        .stationary
+    let Some((_, basket)) = stationary
         .iter()
         .find(|(c, _)| *c == Class::Basket)
         .filter(|_| !fruit.is_empty())
-    {
-        name.push("fruit in the basket");
-        let (bu, bv) = basket.centroid();
-        let (angle, _, _) = basket.principal_axes();
-        let (s, c) = angle.sin_cos();
-        let mut along = -((fruit.len() as f64 - 1.0) / 2.0);
-        for f in fruit {
-            take(&mut left, f);
-            let (fl, fw) = size(f);
-            let pitch = if f == Class::Banana { fw } else { fl } + gap * 0.3;
-            let off = along * pitch.max(0.08 / mpp);
-            spots.push(Spot {
-                class: f,
-                u: bu + c * off,
-                v: bv - s * off,
-                theta: angle + if f == Class::Banana { FRAC_PI_2 } else { 0.0 },
-            });
-            along += 1.0;
-        }
-    }
-    // Anything else in a neat line (or grid) below the rest, long axes upright.
-    if !left.is_empty() {
-        name.push(if left.len() > 4 { "grid" } else { "line" });
-        let per_row = 4usize;
-        let lowest = spots
-            .iter()
-            .map(|s| s.v + size(s.class).0 / 2.0)
-            .fold(f64::MIN, f64::max);
-        let top = if spots.is_empty() {
-            cv - 0.05 / mpp
-        } else {
-            lowest + gap
-        };
-        for (r, row) in left.chunks(per_row).enumerate() {
-            let total: f64 =
-                row.iter().map(|&c| size(c).1).sum::<f64>() + gap * (row.len() as f64 - 1.0);
-            let mut u = cu - total / 2.0;
-            let row_h = row.iter().map(|&c| size(c).0).fold(0.0, f64::max);
-            for &c in row {
-                let (_, w) = size(c);
-                spots.push(Spot {
-                    class: c,
-                    u: u + w / 2.0,
-                    v: top + r as f64 * (row_h + gap) + row_h / 2.0,
-                    theta: FRAC_PI_2,
-                });
-                u += w + gap;
-            }
-        }
-    }
-    let in_basket = |s: &Spot| {
-        name.contains(&"fruit in the basket")
-            && matches!(s.class, Class::Apple | Class::Orange | Class::Banana)
+    else {
+        return;
     };
-    // A person never lays things out exactly: a small tilt of the whole arrangement.
-    let tilt: f64 = rng.random_range(-0.08..0.08);
+    d.name.push("fruit in the basket");
+    let (bu, bv) = basket.centroid();
+    let (angle, _, _) = basket.principal_axes();
+    let (s, c) = angle.sin_cos();
+    let mut along = -((fruit.len() as f64 - 1.0) / 2.0);
+    for f in fruit {
+        d.take(f);
+        let (fl, fw) = (d.size)(f);
+        let pitch = if f == Class::Banana { fw } else { fl } + d.gap * 0.3;
+        let off = along * pitch.max(0.08 / mpp);
+        let theta = angle + if f == Class::Banana { FRAC_PI_2 } else { 0.0 };
+        d.put(f, bu + c * off, bv - s * off, theta);
+        along += 1.0;
+    }
+}
+
+/// Anything else in a neat line (or grid) below the rest, long axes upright.
+fn line_up(d: &mut Draft, mpp: f64) {
+    if d.left.is_empty() {
+        return;
+    }
+    let (size, gap) = (d.size, d.gap);
+    d.name.push(if d.left.len() > 4 { "grid" } else { "line" });
+    let per_row = 4usize;
+    let lowest = d
+        .spots
+        .iter()
+        .map(|s| s.v + size(s.class).0 / 2.0)
+        .fold(f64::MIN, f64::max);
+    let top = if d.spots.is_empty() {
+        d.cv - 0.05 / mpp
+    } else {
+        lowest + gap
+    };
+    let left = std::mem::take(&mut d.left);
+    for (r, row) in left.chunks(per_row).enumerate() {
+        let total: f64 =
+            row.iter().map(|&c| size(c).1).sum::<f64>() + gap * (row.len() as f64 - 1.0);
+        let mut u = d.cu - total / 2.0;
+        let row_h = row.iter().map(|&c| size(c).0).fold(0.0, f64::max);
+        for &c in row {
+            let (_, w) = size(c);
+            d.put(
+                c,
+                u + w / 2.0,
+                top + r as f64 * (row_h + gap) + row_h / 2.0,
+                FRAC_PI_2,
+            );
+            u += w + gap;
+        }
+    }
+}
+
+/// Turns every spot but the fruit in the basket by `tilt` about their mean.
+fn tilt_all(spots: &mut [Spot], tilt: f64, in_basket: &dyn Fn(&Spot) -> bool) {
     let (st, ct) = tilt.sin_cos();
     let (mu, mv) = spots.iter().fold((0.0, 0.0), |a, s| (a.0 + s.u, a.1 + s.v));
     let k = spots.len().max(1) as f64;
     let (mu, mv) = (mu / k, mv / k);
-    for s in &mut spots {
+    for s in spots.iter_mut() {
         if in_basket(s) {
             continue;
         }
@@ -297,8 +323,17 @@ fn arrange(
         s.v = mv - st * du + ct * dv;
         s.theta += tilt;
     }
-    // Keep it on the table: shift everything but the fruit in the basket into the editable
-    // box (centred where it is too big, and then it may well fail selection).
+}
+
+/// Keeps it on the table: shifts everything but the fruit in the basket into the editable
+/// box less `margin` (centred where it is too big, and then it may well fail selection).
+fn keep_on_table(
+    spots: &mut [Spot],
+    (u0, v0, u1, v1): (f64, f64, f64, f64),
+    margin: f64,
+    size: &dyn Fn(Class) -> (f64, f64),
+    in_basket: &dyn Fn(&Spot) -> bool,
+) {
     let (mut lo_u, mut lo_v, mut hi_u, mut hi_v) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for s in spots.iter().filter(|s| !in_basket(s)) {
         let (l, w) = size(s.class);
@@ -320,7 +355,7 @@ fn arrange(
         }
     };
     if lo_u <= hi_u {
-        let m = gap * 0.5;
+        let m = margin;
         let (du, dv) = (
             into(lo_u, hi_u, u0 + m, u1 - m),
             into(lo_v, hi_v, v0 + m, v1 - m),
@@ -330,7 +365,6 @@ fn arrange(
             s.v += dv;
         }
     }
-    (name.join(" + "), spots)
 }
 
 impl Imaginer for Procedural {
@@ -409,9 +443,23 @@ fn paint(
     mut pool: Vec<Instance>,
     rng: &mut dyn rand::RngCore,
 ) -> RgbImage {
-    let (w, h) = (req.mask.width, req.mask.height);
-    let mpp = req.metres_per_pixel;
     let mut img = req.initial.clone();
+    erase_movable(req, &mut img);
+    for s in spots {
+        // The instance the arrangement was made for; a deliberate extra one is new.
+        let inst = match pool.iter().position(|i| i.class == s.class) {
+            Some(k) => pool.remove(k),
+            None => Instance::random(s.class, Style::Generated, rng),
+        };
+        draw(req, &inst, s, &mut img);
+    }
+    img
+}
+
+/// Paints bare table over the movable objects of the initial image, grown by a margin for
+/// their shadows; kept objects and pixels outside the editable area stay.
+fn erase_movable(req: &Request, img: &mut RgbImage) {
+    let (w, h) = (req.mask.width, req.mask.height);
     let erased: Vec<Mask> = req
         .movable_masks
         .iter()
@@ -465,46 +513,40 @@ fn paint(
             img.put_pixel(u, v, px);
         }
     }
-    for s in spots {
-        // The instance the arrangement was made for; a deliberate extra one is new.
-        let inst = match pool.iter().position(|i| i.class == s.class) {
-            Some(k) => pool.remove(k),
-            None => Instance::random(s.class, Style::Generated, rng),
-        };
-        let pose = Pose2 {
-            x: 0.0,
-            y: 0.0,
-            theta: s.theta,
-        };
-        let (hl, hw) = inst.half_extents();
-        let r = (hl.hypot(hw) / mpp).ceil() as i64 + 2;
-        for dv in -r..=r {
-            for du in -r..=r {
-                let (u, v) = (s.u.round() as i64 + du, s.v.round() as i64 + dv);
-                if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
-                    continue;
-                }
-                // Only editable pixels change (a kept contour stays as it was).
-                if !req.mask.editable(u as u32, v as u32) {
-                    continue;
-                }
-                let x = (u as f64 + 0.5 - s.u) * mpp;
-                let y = -(v as f64 + 0.5 - s.v) * mpp;
-                let (lx, ly) = pose.inverse_apply(x, y);
-                if let Some(surf) = inst.surface(lx, ly) {
-                    img.put_pixel(
-                        u as u32,
-                        v as u32,
-                        image::Rgb(
-                            surf.albedo
-                                .map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8),
-                        ),
-                    );
-                }
+}
+
+/// Draws `inst` at spot `s` into the editable pixels of `img`.
+fn draw(req: &Request, inst: &Instance, s: &Spot, img: &mut RgbImage) {
+    let (w, h) = (req.mask.width, req.mask.height);
+    let mpp = req.metres_per_pixel;
+    let pose = Pose2 {
+        x: 0.0,
+        y: 0.0,
+        theta: s.theta,
+    };
+    let (hl, hw) = inst.half_extents();
+    let r = (hl.hypot(hw) / mpp).ceil() as i64 + 2;
+    for dv in -r..=r {
+        for du in -r..=r {
+            let (u, v) = (s.u.round() as i64 + du, s.v.round() as i64 + dv);
+            if u < 0 || v < 0 || u >= w as i64 || v >= h as i64 {
+                continue;
+            }
+            // Only editable pixels change (a kept contour stays as it was).
+            if !req.mask.editable(u as u32, v as u32) {
+                continue;
+            }
+            let x = (u as f64 + 0.5 - s.u) * mpp;
+            let y = -(v as f64 + 0.5 - s.v) * mpp;
+            let (lx, ly) = pose.inverse_apply(x, y);
+            if let Some(surf) = inst.surface(lx, ly) {
+                let rgb = surf
+                    .albedo
+                    .map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
+                img.put_pixel(u as u32, v as u32, image::Rgb(rgb));
             }
         }
     }
-    img
 }
 
 /// The median colour of the initial image's editable pixels (mostly bare table).

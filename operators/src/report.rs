@@ -213,8 +213,6 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
 
 /// The report's HTML.
 pub fn html(p: &Parts) -> String {
-    let (w, h) = p.initial.dimensions();
-    let d = &p.described;
     let mut s = String::from(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>dallebot run</title><style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}figure{display:inline-block;margin:.4em;vertical-align:top}figcaption{max-width:420px;font-size:90%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}.fail{color:#a00}.pass{color:#070}</style></head><body><h1>dallebot run</h1>",
     );
@@ -228,6 +226,20 @@ pub fn html(p: &Parts) -> String {
             "measured"
         }
     );
+    scene_html(p, &mut s);
+    prompt_html(p, &mut s);
+    candidates_html(p, &mut s);
+    goal_html(p, &mut s);
+    let arranged = arrangement_html(p, &mut s);
+    s.push_str(&execution_html(p, &arranged));
+    s.push_str("</body></html>\n");
+    s
+}
+
+/// The initial image with the objects found, and their nouns and captions.
+fn scene_html(p: &Parts, s: &mut String) {
+    let (w, h) = p.initial.dimensions();
+    let d = &p.described;
     let marks: Vec<(f64, f64, String)> = d
         .objects
         .iter()
@@ -256,7 +268,13 @@ pub fn html(p: &Parts) -> String {
             o.mask.area()
         );
     }
-    s.push_str("</table><h2>Prompt and inpainting mask</h2>");
+    s.push_str("</table>");
+}
+
+/// The prompt and the inpainting mask.
+fn prompt_html(p: &Parts, s: &mut String) {
+    let (w, h) = p.initial.dimensions();
+    s.push_str("<h2>Prompt and inpainting mask</h2>");
     let _ = write!(s, "<p><q>{}</q></p>", escape(&p.prompted.prompt));
     let white = p.prompted.mask.to_white();
     let mut mask_png = std::io::Cursor::new(Vec::new());
@@ -268,6 +286,11 @@ pub fn html(p: &Parts) -> String {
         &[],
         "white: the generator may paint; black: kept",
     ));
+}
+
+/// Every candidate of the last batch with its verdict.
+fn candidates_html(p: &Parts, s: &mut String) {
+    let (w, h) = p.initial.dimensions();
     let _ = write!(s, "<h2>Candidates (batch {})</h2>", p.candidates.attempt);
     for (k, img) in p.candidates.images.iter().enumerate() {
         let v = p.selected.verdicts.iter().find(|v| v.candidate == k);
@@ -297,6 +320,12 @@ pub fn html(p: &Parts) -> String {
             ),
         ));
     }
+}
+
+/// The chosen goal with the matches, and each object's transform.
+fn goal_html(p: &Parts, s: &mut String) {
+    let (w, h) = p.initial.dimensions();
+    let d = &p.described;
     s.push_str("<h2>Chosen goal and matches</h2>");
     let goal_marks: Vec<(f64, f64, String)> = p
         .selected
@@ -340,9 +369,16 @@ pub fn html(p: &Parts) -> String {
             }
         }
     }
+    s.push_str("</table>");
+}
+
+/// The planned arrangement rendered, and the steps; returns the rendering.
+fn arrangement_html(p: &Parts, s: &mut String) -> RgbImage {
+    let (w, h) = p.initial.dimensions();
+    let d = &p.described;
     let _ = write!(
         s,
-        "</table><h2>Planned arrangement ({})</h2>",
+        "<h2>Planned arrangement ({})</h2>",
         escape(&p.layout.mode)
     );
     let arranged = render_arrangement(&p.initial, d, &p.layout);
@@ -379,9 +415,7 @@ pub fn html(p: &Parts) -> String {
         );
     }
     s.push_str("</table>");
-    s.push_str(&execution_html(p, &arranged));
-    s.push_str("</body></html>\n");
-    s
+    arranged
 }
 
 /// The plan in a few lines for a terminal: each object's move, then the steps.

@@ -251,10 +251,30 @@ fn components(bits: &[bool], w: u32, h: u32, conn: Connectivity) -> (Vec<u32>, V
 /// Segments a top-down table image.
 pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
     let (w, h) = img.dimensions();
-    let n = (w * h) as usize;
     let model = fit_table(img);
     let z = scores(img, &model);
-    // Hysteresis: weak support connected to a strong seed.
+    let mut fg = hysteresis(&z, w, h, p);
+    let table = remove_floor(&mut fg, w, h);
+    fill_holes(&mut fg, &table, &z, w, h, p);
+    refine_boundary(img, &mut fg, &table, w, h);
+    let objects = objects(&fg, &z, w, h, p);
+    let table = Mask::from_fn(w, h, |u, v| table[(v * w + u) as usize]).unwrap_or(Mask {
+        x: 0,
+        y: 0,
+        width: 0,
+        height: 0,
+        data: Vec::new(),
+    });
+    Segmentation {
+        width: w,
+        height: h,
+        objects,
+        table,
+    }
+}
+
+/// Hysteresis: the pixels of weak support (`grow_z`) connected to a strong seed (`seed_z`).
+fn hysteresis(z: &[f32], w: u32, h: u32, p: &Params) -> Vec<bool> {
     let weak: Vec<bool> = z.iter().map(|&s| s > p.grow_z).collect();
     let (labels, sizes) = components(&weak, w, h, Connectivity::Eight);
     let mut seeded = vec![false; sizes.len()];
@@ -263,14 +283,18 @@ pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
             seeded[l as usize] = true;
         }
     }
-    let mut fg: Vec<bool> = labels
+    labels
         .iter()
         .map(|&l| l != 0 && seeded[l as usize])
-        .collect();
+        .collect()
+}
 
-    // The floor beyond a visible table edge: a foreground region along much of an image side.
+/// Takes the floor beyond a visible table edge (a foreground region along much of an image
+/// side, grown a little) out of the foreground; returns which pixels are table.
+fn remove_floor(fg: &mut [bool], w: u32, h: u32) -> Vec<bool> {
+    let n = (w * h) as usize;
     let mut table = vec![true; n];
-    let (labels, sizes) = components(&fg, w, h, Connectivity::Eight);
+    let (labels, sizes) = components(fg, w, h, Connectivity::Eight);
     let mut span = vec![[0u32; 4]; sizes.len()];
     for v in 0..h {
         for (side, u) in [(0usize, 0u32), (2, w - 1)] {
@@ -310,16 +334,20 @@ pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
             }
         }
     }
+    table
+}
 
-    // Fill holes smaller than a fraction of their object (a mug's handle ring stays open
-    // only if large; weave and reflections inside an object are filled).
+/// Fills holes smaller than a fraction of their object (a mug's handle ring stays open only
+/// if large; weave and reflections inside an object are filled).
+fn fill_holes(fg: &mut [bool], table: &[bool], z: &[f32], w: u32, h: u32, p: &Params) {
+    let n = (w * h) as usize;
     let (bg_labels, bg_sizes) = components(
         &fg.iter().map(|b| !b).collect::<Vec<_>>(),
         w,
         h,
         Connectivity::Four,
     );
-    let (obj_labels, obj_sizes) = components(&fg, w, h, Connectivity::Eight);
+    let (obj_labels, obj_sizes) = components(fg, w, h, Connectivity::Eight);
     let mut touches_edge = vec![false; bg_sizes.len()];
     let mut neighbour = vec![0u32; bg_sizes.len()];
     let mut single = vec![true; bg_sizes.len()];
@@ -365,11 +393,12 @@ pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
             }
         }
     }
+}
 
-    refine_boundary(img, &mut fg, &table, w, h);
-
-    // Components, split where two prominent peaks are joined by a neck.
-    let (labels, sizes) = components(&fg, w, h, Connectivity::Eight);
+/// The objects: components of the foreground, split where two prominent peaks are joined
+/// by a neck, largest first.
+fn objects(fg: &[bool], z: &[f32], w: u32, h: u32, p: &Params) -> Vec<Segment> {
+    let (labels, sizes) = components(fg, w, h, Connectivity::Eight);
     let mut objects = Vec::new();
     for (l, &size) in sizes.iter().enumerate().skip(1) {
         if size < p.min_area as u64 {
@@ -402,19 +431,7 @@ pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
             .then(a.mask.y.cmp(&b.mask.y))
             .then(a.mask.x.cmp(&b.mask.x))
     });
-    let table = Mask::from_fn(w, h, |u, v| table[(v * w + u) as usize]).unwrap_or(Mask {
-        x: 0,
-        y: 0,
-        width: 0,
-        height: 0,
-        data: Vec::new(),
-    });
-    Segmentation {
-        width: w,
-        height: h,
-        objects,
-        table,
-    }
+    objects
 }
 
 /// Assigns each pixel on the object/table border to the side whose nearby colour it is

@@ -12,6 +12,7 @@ use dallebot_node::{
 use dallebot_scene::Class;
 use dallebot_shm::frame::Frame;
 use dallebot_types::Mask;
+use image::RgbImage;
 
 enum ImagineBackend {
     Procedural(Procedural),
@@ -39,82 +40,107 @@ impl Operator for ImagineNode {
         let d: Described = ctx.require("described")?;
         let info: CameraInfo = ctx.require("info")?;
         let batch = match &self.backend {
-            ImagineBackend::Files(paths) => {
-                if let Some(r) = &resample {
-                    // Given images cannot be drawn again: say why each one failed.
-                    let why: Vec<String> = r
-                        .rejected
-                        .iter()
-                        .map(|(k, reason)| format!("`{}`: {reason}", paths[*k]))
-                        .collect();
-                    return Err(failed(format!(
-                        "none of the given goal images passed selection:\n  {}\ngive goal images that show the same objects, apart from each other",
-                        why.join("\n  ")
-                    )));
-                }
-                let mut out = Candidates {
-                    attempt,
-                    images: Vec::new(),
-                    arrangements: Vec::new(),
-                    injected_failures: Vec::new(),
-                };
-                for path in paths {
-                    let img = read_rgb(path).map_err(failed)?;
-                    if img.dimensions() != rgb.dimensions() {
-                        return Err(failed(format!(
-                            "goal image `{path}` is {} x {} px but the initial image is {} x {}: give goal images of the initial image's size",
-                            img.width(),
-                            img.height(),
-                            rgb.width(),
-                            rgb.height()
-                        )));
-                    }
-                    out.images.push(png(&img));
-                    out.arrangements.push(format!("given: {path}"));
-                    out.injected_failures.push(None);
-                }
-                out
-            }
+            ImagineBackend::Files(paths) => given(paths, resample.as_ref(), &rgb, attempt)?,
             ImagineBackend::Procedural(generated) => {
-                let movable: Vec<Class> = d
-                    .objects
-                    .iter()
-                    .filter(|o| o.movable)
-                    .filter_map(|o| Class::from_noun(&o.noun))
-                    .collect();
-                let movable_masks: Vec<&Mask> = d
-                    .objects
-                    .iter()
-                    .filter(|o| o.movable)
-                    .map(|o| &o.mask)
-                    .collect();
-                let stationary: Vec<(Class, &Mask)> = d
-                    .objects
-                    .iter()
-                    .filter(|o| !o.movable)
-                    .filter_map(|o| Class::from_noun(&o.noun).map(|c| (c, &o.mask)))
-                    .collect();
-                let mpp = info.metres_per_pixel;
-                let req = Request {
-                    prompt: &p.prompt,
-                    initial: &rgb,
-                    mask: &p.mask,
-                    movable: &movable,
-                    movable_masks: &movable_masks,
-                    stationary: &stationary,
-                    metres_per_pixel: mpp,
-                    count: self.count,
-                };
-                let cands = generated.imagine(&req, ctx.rng());
+                let (mpp, count) = (info.metres_per_pixel, self.count);
                 Candidates {
                     attempt,
-                    images: cands.iter().map(|c| png(&c.image)).collect(),
-                    arrangements: cands.iter().map(|c| c.arrangement.clone()).collect(),
-                    injected_failures: cands.iter().map(|c| c.injected_failure.clone()).collect(),
+                    ..procedural(generated, count, &p, &rgb, &d, mpp, ctx.rng())
                 }
             }
         };
         ctx.send("candidates", &batch)
+    }
+}
+
+/// The given goal images as a batch; a resampling cannot draw them again, so it fails
+/// saying why each one was rejected.
+fn given(
+    paths: &[String],
+    resample: Option<&Resample>,
+    rgb: &RgbImage,
+    attempt: u32,
+) -> Result<Candidates, OperatorError> {
+    if let Some(r) = resample {
+        let why: Vec<String> = r
+            .rejected
+            .iter()
+            .map(|(k, reason)| format!("`{}`: {reason}", paths[*k]))
+            .collect();
+        return Err(failed(format!(
+            "none of the given goal images passed selection:\n  {}\ngive goal images that show the same objects, apart from each other",
+            why.join("\n  ")
+        )));
+    }
+    let mut out = Candidates {
+        attempt,
+        images: Vec::new(),
+        arrangements: Vec::new(),
+        injected_failures: Vec::new(),
+    };
+    for path in paths {
+        let img = read_rgb(path).map_err(failed)?;
+        if img.dimensions() != rgb.dimensions() {
+            return Err(failed(format!(
+                "goal image `{path}` is {} x {} px but the initial image is {} x {}: give goal images of the initial image's size",
+                img.width(),
+                img.height(),
+                rgb.width(),
+                rgb.height()
+            )));
+        }
+        out.images.push(png(&img));
+        out.arrangements.push(format!("given: {path}"));
+        out.injected_failures.push(None);
+    }
+    Ok(out)
+}
+
+/// A first batch of `count` from the procedural generator, of the described objects it can
+/// draw.
+fn procedural(
+    generated: &Procedural,
+    count: usize,
+    p: &Prompted,
+    rgb: &RgbImage,
+    d: &Described,
+    mpp: f64,
+    rng: &mut dyn rand::RngCore,
+) -> Candidates {
+    let movable: Vec<Class> = d
+        .objects
+        .iter()
+        .filter(|o| o.movable)
+        .filter_map(|o| Class::from_noun(&o.noun))
+        .collect();
+    let movable_masks: Vec<&Mask> = d
+        .objects
+        .iter()
+        .filter(|o| o.movable)
+        .map(|o| &o.mask)
+        .collect();
+    let stationary: Vec<(Class, &Mask)> = d
+        .objects
+        .iter()
+        .filter(|o| !o.movable)
+        .filter_map(|o| Class::from_noun(&o.noun).map(|c| (c, &o.mask)))
+        .collect();
+    let req = Request {
+        prompt: &p.prompt,
+        initial: rgb,
+        mask: &p.mask,
+        movable: &movable,
+        movable_masks: &movable_masks,
+        stationary: &stationary,
+        metres_per_pixel: mpp,
+        count,
+    };
+    let cands = generated.imagine(&req, rng);
+    Candidates {
+        attempt: 0,
+        images: cands.iter().map(|c| png(&c.image)).collect(),
+        arrangements: cands.iter().map(|c| c.arrangement.clone()).collect(),
+        injected_failures: cands.iter().map(|c| c.injected_failure.clone()).collect(),
     }
 }
 

@@ -106,8 +106,14 @@ impl Operator for PromptNode {
 }
 
 pub(super) fn register(r: &mut Registry) {
+    r.register(segment_spec())
+        .register(describe_spec())
+        .register(prompt_spec());
+}
+
+fn segment_spec() -> OperatorSpec {
     use ParamKind::*;
-    r.register(OperatorSpec {
+    OperatorSpec {
         name: "segment",
         summary: "instance masks of the objects on the table (classical `table` backend)",
         inputs: vec![PortSpec::of::<Frame>("rgb")],
@@ -140,8 +146,12 @@ pub(super) fn register(r: &mut Registry) {
                 ..segment::Params::default()
             })))
         },
-    })
-    .register(OperatorSpec {
+    }
+}
+
+fn describe_spec() -> OperatorSpec {
+    use ParamKind::*;
+    OperatorSpec {
         name: "describe",
         summary: "a noun, caption and visual embedding per object (classical backend)",
         inputs: vec![
@@ -160,8 +170,12 @@ pub(super) fn register(r: &mut Registry) {
                 stationary: list(p.text("stationary")?),
             }))
         },
-    })
-    .register(OperatorSpec {
+    }
+}
+
+fn prompt_spec() -> OperatorSpec {
+    use ParamKind::*;
+    OperatorSpec {
         name: "prompt",
         summary: "the text prompt and inpainting mask for the generator",
         inputs: vec![PortSpec::of::<Described>("described")],
@@ -196,5 +210,5 @@ pub(super) fn register(r: &mut Registry) {
                 },
             }))
         },
-    });
+    }
 }

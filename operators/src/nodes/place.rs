@@ -222,49 +222,13 @@ impl Operator for PlanNode {
         for m in &mut moves {
             m.object = keep[m.object];
         }
-        let verdict = &s.verdicts[s.chosen];
-        let objects = d
-            .objects
-            .iter()
-            .enumerate()
-            .map(|(k, o)| {
-                let (i, g) = (l.initial[k], l.goal[k]);
-                PlanObject {
-                    id: k,
-                    label: o.noun.clone(),
-                    movable: o.movable,
-                    initial_px: PixelPoint { x: i.x, y: i.y },
-                    goal_px: PixelPoint { x: g.x, y: g.y },
-                    rotation: wrap_angle(g.angle - i.angle),
-                    similarity: s.matches[k].map_or(0.0, |j| verdict.similarity[k][j]),
-                    initial_world: p.initial[k],
-                    goal_world: p.goal[k],
-                }
-            })
-            .collect();
-        let at = |f: &Footprint, k: usize| -> Result<Pose3, OperatorError> {
-            // The grasp point moves with the object: rotate its offset from the centroid.
-            let (gu, gv) = p.grasp_px[k];
-            let i = l.initial[k];
-            let (dx, dy) = (gu - i.x, -(gv - i.y));
-            let (sn, cs) = (f.angle - i.angle).sin_cos();
-            let (u, v) = (f.x + cs * dx - sn * dy, f.y - (sn * dx + cs * dy));
-            let w = p.projector.pose(u, v, f.angle).map_err(failed)?;
-            let table = p.projector.to_base(u, v).map_err(failed)?;
-            Ok(Pose3 {
-                x: w.x,
-                y: w.y,
-                z: table.z + p.grasp_height[k],
-                yaw: w.yaw,
-            })
-        };
         let steps = moves
             .iter()
             .map(|m| {
                 Ok(PlanStep {
                     object: m.object,
-                    pick: at(&m.from, m.object)?,
-                    place: at(&m.to, m.object)?,
+                    pick: suction_point(&p, &l, &m.from, m.object)?,
+                    place: suction_point(&p, &l, &m.to, m.object)?,
                     intermediate: m.intermediate,
                 })
             })
@@ -272,12 +236,59 @@ impl Operator for PlanNode {
         ctx.send(
             "plan",
             &Planned(Plan {
-                objects,
+                objects: plan_objects(&d, &s, &l, &p),
                 steps,
                 assumed_camera: p.projector.assumed,
             }),
         )
     }
+}
+
+/// Every object of the plan: where it is and goes in the image and in the base frame, and
+/// how similar its generated twin was.
+fn plan_objects(d: &Described, s: &Selected, l: &Layout, p: &Projected) -> Vec<PlanObject> {
+    let verdict = &s.verdicts[s.chosen];
+    d.objects
+        .iter()
+        .enumerate()
+        .map(|(k, o)| {
+            let (i, g) = (l.initial[k], l.goal[k]);
+            PlanObject {
+                id: k,
+                label: o.noun.clone(),
+                movable: o.movable,
+                initial_px: PixelPoint { x: i.x, y: i.y },
+                goal_px: PixelPoint { x: g.x, y: g.y },
+                rotation: wrap_angle(g.angle - i.angle),
+                similarity: s.matches[k].map_or(0.0, |j| verdict.similarity[k][j]),
+                initial_world: p.initial[k],
+                goal_world: p.goal[k],
+            }
+        })
+        .collect()
+}
+
+/// The suction point of object `k` at footprint `f`, in the base frame: the grasp point
+/// moves with the object (its offset from the centroid rotates with it).
+fn suction_point(
+    p: &Projected,
+    l: &Layout,
+    f: &Footprint,
+    k: usize,
+) -> Result<Pose3, OperatorError> {
+    let (gu, gv) = p.grasp_px[k];
+    let i = l.initial[k];
+    let (dx, dy) = (gu - i.x, -(gv - i.y));
+    let (sn, cs) = (f.angle - i.angle).sin_cos();
+    let (u, v) = (f.x + cs * dx - sn * dy, f.y - (sn * dx + cs * dy));
+    let w = p.projector.pose(u, v, f.angle).map_err(failed)?;
+    let table = p.projector.to_base(u, v).map_err(failed)?;
+    Ok(Pose3 {
+        x: w.x,
+        y: w.y,
+        z: table.z + p.grasp_height[k],
+        yaw: w.yaw,
+    })
 }
 
 pub(super) fn register(r: &mut Registry) {

@@ -289,27 +289,7 @@ pub fn render(scene: &Scene) -> Rendered {
                 let q = cam.on_plane(uc, vc, z).unwrap_or(p);
                 depth.put_pixel(u, v, Luma([(cam.depth_of(q) * 1000.0).round() as u16]));
             }
-            // Colour from SUB x SUB samples.
-            let mut acc = [0f32; 3];
-            let mut on_object = 0f32;
-            for a in 0..SUB {
-                for b in 0..SUB {
-                    let su = u as f64 + (a as f64 + 0.5) / SUB as f64;
-                    let sv = v as f64 + (b as f64 + 0.5) / SUB as f64;
-                    let sp = cam.on_plane(su, sv, 0.0).unwrap_or(p);
-                    let c = if !on_table(scene, su, sv) {
-                        floor_colour(scene.table.texture, sp.x, sp.y)
-                    } else if let Some((_, s)) = hit(scene, &boxes, su, sv, sp.x, sp.y) {
-                        on_object += 1.0;
-                        s.albedo
-                    } else {
-                        table_colour(&scene.table, sp.x, sp.y)
-                    };
-                    for j in 0..3 {
-                        acc[j] += c[j];
-                    }
-                }
-            }
+            let (acc, on_object) = supersample(scene, &boxes, u, v, p);
             let norm = 1.0 / (SUB * SUB) as f32;
             let light = centre_light(p.x, p.y);
             colour[i] = [
@@ -321,6 +301,53 @@ pub fn render(scene: &Scene) -> Rendered {
         }
     }
     let shadow = shadows(scene, &footprint, w, h);
+    Rendered {
+        rgb: shade(scene, &colour, &object_weight, &shadow),
+        depth,
+        truth: truths(scene, &labels),
+        labels,
+    }
+}
+
+/// The colour of pixel (u, v) from SUB x SUB samples (floor, object or table), summed, and
+/// how many of the samples fell on an object. `p` is the pixel centre on the table plane.
+fn supersample(
+    scene: &Scene,
+    boxes: &[(i64, i64, i64, i64)],
+    u: u32,
+    v: u32,
+    p: Point3<f64>,
+) -> ([f32; 3], f32) {
+    let cam = &scene.camera;
+    let mut acc = [0f32; 3];
+    let mut on_object = 0f32;
+    for a in 0..SUB {
+        for b in 0..SUB {
+            let su = u as f64 + (a as f64 + 0.5) / SUB as f64;
+            let sv = v as f64 + (b as f64 + 0.5) / SUB as f64;
+            let sp = cam.on_plane(su, sv, 0.0).unwrap_or(p);
+            let c = if !on_table(scene, su, sv) {
+                floor_colour(scene.table.texture, sp.x, sp.y)
+            } else if let Some((_, s)) = hit(scene, boxes, su, sv, sp.x, sp.y) {
+                on_object += 1.0;
+                s.albedo
+            } else {
+                table_colour(&scene.table, sp.x, sp.y)
+            };
+            for j in 0..3 {
+                acc[j] += c[j];
+            }
+        }
+    }
+    (acc, on_object)
+}
+
+/// The image from each pixel's lit colour: shadows on the table, then sensor noise.
+fn shade(scene: &Scene, colour: &[[f32; 3]], object_weight: &[f32], shadow: &[f32]) -> RgbImage {
+    let (w, h) = (
+        scene.camera.intrinsics.width,
+        scene.camera.intrinsics.height,
+    );
     let mut rgb = RgbImage::new(w, h);
     for v in 0..h {
         for u in 0..w {
@@ -345,7 +372,15 @@ pub fn render(scene: &Scene) -> Rendered {
             );
         }
     }
-    let truth = scene
+    rgb
+}
+
+/// Each object's ground truth: its pose, where its origin is in the image, and its visible
+/// mask's centroid and area from the pixel `labels`.
+fn truths(scene: &Scene, labels: &[u16]) -> Vec<Truth> {
+    let cam = &scene.camera;
+    let w = cam.intrinsics.width;
+    scene
         .objects
         .iter()
         .enumerate()
@@ -378,13 +413,7 @@ pub fn render(scene: &Scene) -> Rendered {
                 area,
             }
         })
-        .collect();
-    Rendered {
-        rgb,
-        depth,
-        labels,
-        truth,
-    }
+        .collect()
 }
 
 fn to_u8(x: f32) -> u8 {
