@@ -5,7 +5,7 @@ mod common;
 
 use common::*;
 use image::codecs::jpeg::JpegEncoder;
-use image::{DynamicImage, ImageEncoder, ImageFormat, Rgb, Rgba};
+use image::{DynamicImage, ImageFormat, Rgb, Rgba};
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
@@ -24,12 +24,7 @@ fn plan(initial: &Path, out: &Path, more: &[&str]) -> Output {
 fn write_jpeg(img: &image::RgbImage, quality: u8, path: &Path) {
     let mut bytes = Vec::new();
     JpegEncoder::new_with_quality(&mut bytes, quality)
-        .write_image(
-            img,
-            img.width(),
-            img.height(),
-            image::ExtendedColorType::Rgb8,
-        )
+        .encode_image(img)
         .unwrap();
     std::fs::write(path, bytes).unwrap();
 }

@@ -69,53 +69,36 @@ pub fn step_waypoints(
     let up = config.approach_height;
     let down = [0.0, 0.0, -config.pass_speed, 0.0];
     let rise = [0.0, 0.0, config.pass_speed, 0.0];
-    let at = |target, velocity, action, phase| Waypoint {
-        target,
-        velocity,
-        action,
-        step: index,
-        phase,
-        last: false,
-        slow: false,
+    // Down onto a point, act there, and back up: at the pick, then at the place.
+    let visit = |p: &dallebot_types::Pose3, yaw: f64, action, [above, on, away]: [Phase; 3]| {
+        let at = |z, velocity, action, phase| Waypoint {
+            target: [p.x, p.y, z, yaw],
+            velocity,
+            action,
+            step: index,
+            phase,
+            last: false,
+            slow: false,
+        };
+        [
+            at(p.z + up, down, Action::None, above),
+            at(p.z, [0.0; 4], action, on),
+            at(p.z + up, rise, Action::None, away),
+        ]
     };
-    [
-        at(
-            [p.x, p.y, p.z + up, pick_yaw],
-            down,
-            Action::None,
-            Phase::Approach,
-        ),
-        at(
-            [p.x, p.y, p.z, pick_yaw],
-            [0.0; 4],
-            Action::SuctionOn,
-            Phase::Pick,
-        ),
-        at(
-            [p.x, p.y, p.z + up, pick_yaw],
-            rise,
-            Action::None,
-            Phase::Lift,
-        ),
-        at(
-            [q.x, q.y, q.z + up, place_yaw],
-            down,
-            Action::None,
-            Phase::Transfer,
-        ),
-        at(
-            [q.x, q.y, q.z, place_yaw],
-            [0.0; 4],
-            Action::SuctionOff,
-            Phase::Place,
-        ),
-        at(
-            [q.x, q.y, q.z + up, place_yaw],
-            rise,
-            Action::None,
-            Phase::Retreat,
-        ),
-    ]
+    let [a, b, c] = visit(
+        p,
+        pick_yaw,
+        Action::SuctionOn,
+        [Phase::Approach, Phase::Pick, Phase::Lift],
+    );
+    let [d, e, f] = visit(
+        q,
+        place_yaw,
+        Action::SuctionOff,
+        [Phase::Transfer, Phase::Place, Phase::Retreat],
+    );
+    [a, b, c, d, e, f]
 }
 
 /// Where a plan resumes after a robot error stopped it during step `from`: straight up from

@@ -145,26 +145,29 @@ fn a_rejected_plan_exits_non_zero_and_says_why() {
                        "place": {"x": 1.4, "y": 0.0, "z": 0.02, "yaw": 0}}]}"#,
     )
     .unwrap();
-    let out = bridge()
-        .args(["sim", "--plan"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Exit status and standard error of `sim` on the plan file.
+    let refused = || {
+        let out = bridge()
+            .args(["sim", "--plan"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, stderr) = refused();
+    assert_eq!(code, Some(1));
     assert!(
         stderr.contains("step 0") && stderr.contains("place.x"),
         "{stderr}"
     );
 
     std::fs::write(&path, "{\"steps\": [").unwrap();
-    let out = bridge()
-        .args(["sim", "--plan"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("line 1"));
+    let (code, stderr) = refused();
+    assert_eq!(code, Some(1));
+    assert!(stderr.contains("line 1"), "{stderr}");
 }
 
 #[test]

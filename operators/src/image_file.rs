@@ -215,7 +215,7 @@ fn jpeg_complete(bytes: &[u8]) -> Result<(), String> {
 mod tests {
     use super::*;
     use image::codecs::jpeg::JpegEncoder;
-    use image::{ImageEncoder, Luma, Rgb, Rgba};
+    use image::{Luma, Rgb, Rgba};
 
     /// A picture whose corners differ, so a turn or a mirror shows.
     fn corners(w: u32, h: u32) -> RgbImage {
@@ -235,12 +235,7 @@ mod tests {
     fn jpeg(img: &RgbImage, quality: u8) -> Vec<u8> {
         let mut out = Vec::new();
         JpegEncoder::new_with_quality(&mut out, quality)
-            .write_image(
-                img,
-                img.width(),
-                img.height(),
-                image::ExtendedColorType::Rgb8,
-            )
+            .encode_image(img)
             .unwrap();
         out
     }

@@ -4,40 +4,40 @@ use super::control::ToNode;
 use super::ends::Ends;
 use super::launcher::Launcher;
 use super::listen::{Listeners, connect_all, subscribe_all};
-use super::placement::{Placement, domain_id};
-use super::{POLL, ProcessOptions, launch_for, setup_err};
-use crate::dataflow::Dataflow;
+use super::placement::domain_id;
+use super::{Coordination, POLL, ProcessOptions, launch_for, setup_err};
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
 use std::time::Instant;
 
 pub(super) fn coordinate_local(
-    df: &Dataflow,
-    run: &str,
-    place: &Placement,
-    options: &ProcessOptions,
+    c: Coordination<'_>,
     tap: Option<Box<dyn Tap>>,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
-    let here = place.coordinator.as_deref();
-    let domain = Domain::open(&domain_id(run, here), "coordinator").map_err(setup_err)?;
-    let all: Vec<usize> = (0..df.nodes.len()).collect();
-    let mut launcher =
-        Launcher::spawn(df, &options.exe, &launch_for(df, run, place, options), &all)?;
+    let here = c.place.coordinator.as_deref();
+    let domain = Domain::open(&domain_id(c.run, here), "coordinator").map_err(setup_err)?;
+    let all: Vec<usize> = (0..c.df.nodes.len()).collect();
+    let mut launcher = Launcher::spawn(
+        c.df,
+        &c.options.exe,
+        &launch_for(c.df, c.run, c.place, c.options),
+        &all,
+    )?;
     let ends = Ends {
-        df,
-        place,
-        run,
+        df: c.df,
+        place: c.place,
+        run: c.run,
         domain: &domain,
         net: None,
     };
     let subs = subscribe_all(&ends, here)?;
     launcher.wait_ready()?;
     connect_all(&subs)?;
-    let listeners = Listeners::start(subs, tap, options.collect);
+    let listeners = Listeners::start(subs, tap, c.options.collect);
     launcher.tell_all(ToNode::Start);
-    match supervise(&mut launcher, options) {
-        Ok(()) => listeners.finish(df, started, launcher.drops().to_vec()),
+    match supervise(&mut launcher, c.options) {
+        Ok(()) => listeners.finish(c.df, started, launcher.drops().to_vec()),
         Err(e) => {
             drop(launcher);
             listeners.abort();

@@ -8,8 +8,8 @@ use super::control::{
 use super::ends::Ends;
 use super::launch::client_config;
 use super::listen::{Listeners, connect_all, subscribe_all};
-use super::placement::{Placement, domain_id};
-use super::{POLL, ProcessOptions, READY_TIMEOUT, VERSION, launch_for, setup_err};
+use super::placement::domain_id;
+use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, VERSION, launch_for, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
@@ -20,12 +20,15 @@ use std::time::{Duration, Instant};
 type Drops = Vec<(String, u64)>;
 
 pub(super) fn coordinate_machines(
-    df: &Dataflow,
-    run: &str,
-    place: &Placement,
-    options: &ProcessOptions,
+    c: Coordination<'_>,
     tap: Option<Box<dyn Tap>>,
 ) -> Result<RunReport, RunError> {
+    let Coordination {
+        df,
+        run,
+        place,
+        options,
+    } = c;
     let started = Instant::now();
     let here = place.coordinator.as_deref().expect("machines are declared");
     let net = connect(df, here, options)?;

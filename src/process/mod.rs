@@ -81,13 +81,28 @@ pub fn run(
     let run = launcher::run_id();
     let place = Placement::new(df, options.machine.as_deref())?;
     sweep_dead();
+    let c = Coordination {
+        df,
+        run: &run,
+        place: &place,
+        options: &options,
+    };
     let result = if df.machines.len() > 1 {
-        machines::coordinate_machines(df, &run, &place, &options, tap)
+        machines::coordinate_machines(c, tap)
     } else {
-        local::coordinate_local(df, &run, &place, &options, tap)
+        local::coordinate_local(c, tap)
     };
     let _ = Domain::remove(&placement::domain_id(&run, place.coordinator.as_deref()));
     result
+}
+
+/// One run being coordinated: what runs, under which id, where each node runs, and how.
+#[derive(Clone, Copy)]
+struct Coordination<'a> {
+    df: &'a Dataflow,
+    run: &'a str,
+    place: &'a Placement,
+    options: &'a ProcessOptions,
 }
 
 /// What every node process of the run is told.
