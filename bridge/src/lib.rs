@@ -3,8 +3,9 @@
 //! motion generator (Ruckig through a fixed-size binding), suction I/O, the watchdog, and the
 //! simulated Panda every test runs on.
 //!
-//! Of the dallebot crates it depends only on `dallebot-franka`, and must not depend on the
-//! dataflow runtime or the operators: it runs as a process of its own beside the arm, and
+//! Of the dallebot crates it depends only on `dallebot-types` (the plan.json schema it
+//! validates, `Plan`) and `dallebot-franka`, and must not depend on the dataflow runtime,
+//! the transports or the operators: it runs as a process of its own beside the arm, and
 //! nothing but a validated plan reaches it.
 
 pub mod config;
