@@ -5,6 +5,7 @@
 
 use crate::config::Config;
 use crate::plan::ValidPlan;
+use dallebot_types::{PlanStep, Pose3};
 use serde::{Deserialize, Serialize};
 
 /// What a waypoint is for.
@@ -58,21 +59,20 @@ pub fn expand(plan: &ValidPlan, config: &Config) -> Vec<Waypoint> {
 /// The waypoints of one step.
 pub fn step_waypoints(
     index: u32,
-    step: &dallebot_types::PlanStep,
+    step: &PlanStep,
     rotation: f64,
     config: &Config,
 ) -> [Waypoint; 6] {
     let neutral = config.home[3];
-    let (p, q) = (&step.pick, &step.place);
     let pick_yaw = neutral - 0.5 * rotation;
     let place_yaw = neutral + 0.5 * rotation;
     let up = config.approach_height;
     let down = [0.0, 0.0, -config.pass_speed, 0.0];
     let rise = [0.0, 0.0, config.pass_speed, 0.0];
     // Down onto a point, act there, and back up: at the pick, then at the place.
-    let visit = |p: &dallebot_types::Pose3, yaw: f64, action, [above, on, away]: [Phase; 3]| {
+    let visit = |point: &Pose3, yaw: f64, action, [above, on, away]: [Phase; 3]| {
         let at = |z, velocity, action, phase| Waypoint {
-            target: [p.x, p.y, z, yaw],
+            target: [point.x, point.y, z, yaw],
             velocity,
             action,
             step: index,
@@ -81,19 +81,19 @@ pub fn step_waypoints(
             slow: false,
         };
         [
-            at(p.z + up, down, Action::None, above),
-            at(p.z, [0.0; 4], action, on),
-            at(p.z + up, rise, Action::None, away),
+            at(point.z + up, down, Action::None, above),
+            at(point.z, [0.0; 4], action, on),
+            at(point.z + up, rise, Action::None, away),
         ]
     };
     let [a, b, c] = visit(
-        p,
+        &step.pick,
         pick_yaw,
         Action::SuctionOn,
         [Phase::Approach, Phase::Pick, Phase::Lift],
     );
     let [d, e, f] = visit(
-        q,
+        &step.place,
         place_yaw,
         Action::SuctionOff,
         [Phase::Transfer, Phase::Place, Phase::Retreat],
@@ -158,7 +158,7 @@ pub fn home(config: &Config, step: u32) -> Waypoint {
 mod tests {
     use super::*;
     use crate::plan::validate;
-    use dallebot_types::{Plan, PlanStep, Pose3};
+    use dallebot_types::Plan;
 
     #[test]
     fn a_step_descends_grips_lifts_turns_and_releases() {

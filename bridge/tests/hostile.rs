@@ -7,7 +7,7 @@ use dallebot_bridge::plan::{self, Rejection};
 use dallebot_bridge::robot::Arm;
 use dallebot_bridge::sample::random_plan;
 use dallebot_bridge::sim::SimPanda;
-use dallebot_types::{Plan, Pose3};
+use dallebot_types::{Plan, PlanStep, Pose3};
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -112,7 +112,7 @@ fn adversarial(i: u64, config: &Config) -> Message {
         10 => {
             // Contradictory: the object is picked again where it was before it moved.
             let again = plan.steps[k];
-            plan.steps.push(dallebot_types::PlanStep {
+            plan.steps.push(PlanStep {
                 place: Pose3 {
                     x: 0.45,
                     y: 0.0,

@@ -11,8 +11,7 @@ use crate::select::{self, Seen};
 use dallebot_scene::instance::{Instance, Style};
 use dallebot_scene::synth::{self, Options};
 use dallebot_scene::{Class, Rendered, Scene};
-use dallebot_types::Mask;
-use dallebot_types::{Pose2, wrap_angle};
+use dallebot_types::{Mask, Pose2, wrap_angle};
 use image::RgbImage;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -224,7 +223,7 @@ pub fn evaluate_selection(
         // Ground truth on both sides: the real object's class from the scene, the generated
         // one's from what the generator drew nearest its centroid.
         let truth = truth_masks(&view);
-        let real_class = |s: &Seen| truth_class(&view, &truth, s);
+        let real_class = |s: &Seen| truth_class(&scene, &truth, s);
         match selection.chosen {
             Some(k) => {
                 for (i, m) in selection.verdicts[k].matches.iter().enumerate() {
@@ -274,7 +273,7 @@ pub fn evaluate_selection(
 }
 
 /// The class of the scene's object that `s` overlaps most.
-fn truth_class(view: &Rendered, truth: &[Option<Mask>], s: &Seen) -> Option<Class> {
+fn truth_class(scene: &Scene, truth: &[Option<Mask>], s: &Seen) -> Option<Class> {
     truth
         .iter()
         .enumerate()
@@ -286,7 +285,7 @@ fn truth_class(view: &Rendered, truth: &[Option<Mask>], s: &Seen) -> Option<Clas
                 Some(c)
             }
         })
-        .and_then(|(k, _)| Class::from_noun(&view.truth[k].noun))
+        .map(|(k, _)| scene.objects[k].instance.class)
 }
 
 /// Pose figures.

@@ -11,8 +11,7 @@
 use crate::prompt::InpaintMask;
 use dallebot_scene::Class;
 use dallebot_scene::instance::{Instance, Style};
-use dallebot_types::Mask;
-use dallebot_types::Pose2;
+use dallebot_types::{Mask, Pose2};
 use image::RgbImage;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -355,10 +354,9 @@ fn keep_on_table(
         }
     };
     if lo_u <= hi_u {
-        let m = margin;
         let (du, dv) = (
-            into(lo_u, hi_u, u0 + m, u1 - m),
-            into(lo_v, hi_v, v0 + m, v1 - m),
+            into(lo_u, hi_u, u0 + margin, u1 - margin),
+            into(lo_v, hi_v, v0 + margin, v1 - margin),
         );
         for s in spots.iter_mut().filter(|s| !in_basket(s)) {
             s.u += du;

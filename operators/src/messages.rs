@@ -113,7 +113,8 @@ pub struct Projected {
     pub grasp_height: Vec<f64>,
 }
 
-/// The plan, as the `plan` node sends it (the same bytes as plan.json's schema in bincode).
+/// The plan, as the `plan` node sends it: encodes exactly as [`Plan`] (a wrapper because the
+/// `Payload` trait and `Plan` live in other crates).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Planned(pub Plan);

@@ -34,7 +34,9 @@ fn plural(noun: &str) -> String {
         ("shelf", "shelves"),
         ("person", "people"),
     ];
-    if let Some((_, p)) = IRREGULAR.iter().find(|(s, _)| *s == noun) {
+    let lower = noun.trim().to_lowercase();
+    let noun = lower.as_str();
+    if let Some((_, p)) = IRREGULAR.iter().find(|(s, p)| *s == noun || *p == noun) {
         return (*p).to_owned();
     }
     if let Some(stem) = noun.strip_suffix('y')
@@ -243,6 +245,8 @@ mod tests {
             ("dish", "dishes"),
             ("mouse", "mice"),
             ("teapot", "teapots"),
+            ("Knife", "knives"),
+            ("knives", "knives"),
         ] {
             assert_eq!(plural(one), many);
         }

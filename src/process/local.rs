@@ -5,7 +5,7 @@ use super::ends::Ends;
 use super::launcher::Launcher;
 use super::listen::{Listeners, connect_all, subscribe_all};
 use super::placement::domain_id;
-use super::{Coordination, POLL, ProcessOptions, launch_for, setup_err};
+use super::{Coordination, POLL, ProcessOptions, setup_err};
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
 use std::time::Instant;
@@ -18,12 +18,7 @@ pub(super) fn coordinate_local(
     let here = c.place.coordinator.as_deref();
     let domain = Domain::open(&domain_id(c.run, here), "coordinator").map_err(setup_err)?;
     let all: Vec<usize> = (0..c.df.nodes.len()).collect();
-    let mut launcher = Launcher::spawn(
-        c.df,
-        &c.options.exe,
-        &launch_for(c.df, c.run, c.place, c.options),
-        &all,
-    )?;
+    let mut launcher = Launcher::spawn(c.df, &c.options.exe, &c.launch(), &all)?;
     let ends = Ends {
         df: c.df,
         place: c.place,

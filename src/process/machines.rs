@@ -9,7 +9,7 @@ use super::ends::Ends;
 use super::launch::client_config;
 use super::listen::{Listeners, connect_all, subscribe_all};
 use super::placement::domain_id;
-use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, VERSION, launch_for, setup_err};
+use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, VERSION, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
@@ -23,6 +23,7 @@ pub(super) fn coordinate_machines(
     c: Coordination<'_>,
     tap: Option<Box<dyn Tap>>,
 ) -> Result<RunReport, RunError> {
+    let launch = c.launch();
     let Coordination {
         df,
         run,
@@ -43,7 +44,7 @@ pub(super) fn coordinate_machines(
         net: Some(&net),
     };
     let subs = subscribe_all(&ends, Some(here))?;
-    machines.deploy(&launch_for(df, run, place, options))?;
+    machines.deploy(&launch)?;
     if let Err(e) = machines.await_ready().and_then(|()| connect_all(&subs)) {
         machines.tell_all(ToDaemon::Abort);
         return Err(e);

@@ -97,7 +97,6 @@ pub fn run(
 }
 
 /// One run being coordinated: what runs, under which id, where each node runs, and how.
-#[derive(Clone, Copy)]
 struct Coordination<'a> {
     df: &'a Dataflow,
     run: &'a str,
@@ -105,16 +104,18 @@ struct Coordination<'a> {
     options: &'a ProcessOptions,
 }
 
-/// What every node process of the run is told.
-fn launch_for(df: &Dataflow, run: &str, place: &Placement, options: &ProcessOptions) -> Launch {
-    Launch {
-        run: run.to_owned(),
-        name: df.name.clone(),
-        seed: df.seed,
-        overrides: df.overrides.iter().map(|o| o.to_string()).collect(),
-        fast: !options.pace,
-        placement: place.clone(),
-        router: vec![],
-        tls: options.tls.clone(),
+impl Coordination<'_> {
+    /// What every node process of the run is told.
+    fn launch(&self) -> Launch {
+        Launch {
+            run: self.run.to_owned(),
+            name: self.df.name.clone(),
+            seed: self.df.seed,
+            overrides: self.df.overrides.iter().map(|o| o.to_string()).collect(),
+            fast: !self.options.pace,
+            placement: self.place.clone(),
+            router: vec![],
+            tls: self.options.tls.clone(),
+        }
     }
 }

@@ -15,20 +15,31 @@ pub struct PixelPoint {
 }
 
 /// One object of the plan: where it is and where it goes, in the image and in the robot's
-/// base frame, and how sure selection was of its match.
+/// base frame, and how sure selection was of its match. Only `id` is required in plan.json.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
 pub struct PlanObject {
     pub id: usize,
+    #[serde(default)]
     pub label: String,
+    #[serde(default = "movable")]
     pub movable: bool,
+    #[serde(default)]
     pub initial_px: PixelPoint,
+    #[serde(default)]
     pub goal_px: PixelPoint,
-    /// Radians, counter-clockwise as displayed.
+    /// Radians in (-pi, pi], counter-clockwise as displayed.
+    #[serde(default)]
     pub rotation: f64,
+    #[serde(default)]
     pub similarity: f32,
+    #[serde(default)]
     pub initial_world: WorldPose,
+    #[serde(default)]
     pub goal_world: WorldPose,
+}
+
+fn movable() -> bool {
+    true
 }
 
 impl Default for PlanObject {
@@ -37,7 +48,7 @@ impl Default for PlanObject {
         PlanObject {
             id: 0,
             label: String::new(),
-            movable: true,
+            movable: movable(),
             initial_px: PixelPoint::default(),
             goal_px: PixelPoint::default(),
             rotation: 0.0,
@@ -100,7 +111,10 @@ mod tests {
     }
 
     #[test]
-    fn a_plan_without_steps_is_not_a_plan() {
+    fn a_plan_without_steps_or_an_object_without_id_is_not_a_plan() {
         assert!(serde_json::from_str::<Plan>(r#"{"objects": []}"#).is_err());
+        let no_id = r#"{"objects": [{"label": "mug"}], "steps": []}"#;
+        let err = serde_json::from_str::<Plan>(no_id).unwrap_err();
+        assert!(err.to_string().contains("missing field `id`"), "{err}");
     }
 }

@@ -1,7 +1,7 @@
 //! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
 
 use super::{failed, list, param, param_err, param_from, read_rgb};
-use crate::imagine::{Imaginer, Procedural, Request};
+use crate::imagine::{Candidate, Imaginer, Procedural, Request};
 use crate::messages::{
     CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
 };
@@ -42,10 +42,13 @@ impl Operator for ImagineNode {
         let batch = match &self.backend {
             ImagineBackend::Files(paths) => given(paths, resample.as_ref(), &rgb, attempt)?,
             ImagineBackend::Procedural(generated) => {
-                let (mpp, count) = (info.metres_per_pixel, self.count);
+                let mpp = info.metres_per_pixel;
+                let drawn = procedural(generated, self.count, &p, &rgb, &d, mpp, ctx.rng());
                 Candidates {
                     attempt,
-                    ..procedural(generated, count, &p, &rgb, &d, mpp, ctx.rng())
+                    images: drawn.iter().map(|c| png(&c.image)).collect(),
+                    arrangements: drawn.iter().map(|c| c.arrangement.clone()).collect(),
+                    injected_failures: drawn.iter().map(|c| c.injected_failure.clone()).collect(),
                 }
             }
         };
@@ -96,8 +99,7 @@ fn given(
     Ok(out)
 }
 
-/// A first batch of `count` from the procedural generator, of the described objects it can
-/// draw.
+/// `count` candidates from the procedural generator, of the described objects it can draw.
 fn procedural(
     generated: &Procedural,
     count: usize,
@@ -106,7 +108,7 @@ fn procedural(
     d: &Described,
     mpp: f64,
     rng: &mut dyn rand::RngCore,
-) -> Candidates {
+) -> Vec<Candidate> {
     let movable: Vec<Class> = d
         .objects
         .iter()
@@ -135,13 +137,7 @@ fn procedural(
         metres_per_pixel: mpp,
         count,
     };
-    let cands = generated.imagine(&req, rng);
-    Candidates {
-        attempt: 0,
-        images: cands.iter().map(|c| png(&c.image)).collect(),
-        arrangements: cands.iter().map(|c| c.arrangement.clone()).collect(),
-        injected_failures: cands.iter().map(|c| c.injected_failure.clone()).collect(),
-    }
+    generated.imagine(&req, rng)
 }
 
 struct SelectNode {
