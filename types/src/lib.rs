@@ -1,4 +1,4 @@
-//! The domain's nouns, as data every other crate shares: the pinhole camera above the table
+//! The domain's nouns, as data the domain crates share: the pinhole camera above the table
 //! ([`camera`]), poses on the table and in the robot's base frame and the one way angles are
 //! wrapped ([`pose`]), binary instance masks ([`mask`]), a synthetic scene's ground truth
 //! ([`truth`]) and the plan.json schema the pipeline writes and the arm bridge reads
@@ -6,7 +6,7 @@
 //!
 //! It owns no algorithm beyond the geometry of its types and depends on no other dallebot
 //! crate; it must not depend on the runtime, the transports, the operators, the bridge or the
-//! scene synthesiser (they all depend on it).
+//! scene synthesiser (the crates of the domain depend on it).
 
 pub mod camera;
 pub mod mask;
