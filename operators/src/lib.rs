@@ -18,6 +18,7 @@ pub mod image_file;
 pub mod imagine;
 pub mod layout;
 pub mod messages;
+pub mod models;
 pub mod nodes;
 pub mod plan;
 pub mod pose;
