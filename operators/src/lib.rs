@@ -12,6 +12,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod describe;
+pub mod detect;
 pub mod distance;
 pub mod eval;
 pub mod image_file;
@@ -20,6 +21,7 @@ pub mod layout;
 pub mod messages;
 pub mod models;
 pub mod nodes;
+pub mod onnx;
 pub mod plan;
 pub mod pose;
 pub mod project;

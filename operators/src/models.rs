@@ -68,7 +68,10 @@ pub struct Models {
 #[derive(Debug, thiserror::Error)]
 pub enum ModelsError {
     #[error("cannot read the models manifest `{path}`: {error}")]
-    Read { path: PathBuf, error: std::io::Error },
+    Read {
+        path: PathBuf,
+        error: std::io::Error,
+    },
     #[error("the models manifest `{path}` is not valid: {reason}")]
     Manifest { path: PathBuf, reason: String },
     #[error("no model or data file `{name}` in `{manifest}` (it has: {known})")]
@@ -154,11 +157,16 @@ impl Models {
     /// The entry named `name` (a model or a data file).
     pub fn entry(&self, name: &str) -> Result<&Entry, ModelsError> {
         let all = || self.manifest.models.iter().chain(&self.manifest.data);
-        all().find(|e| e.name == name).ok_or_else(|| ModelsError::Unknown {
-            name: name.to_owned(),
-            manifest: self.dir.join(MANIFEST),
-            known: all().map(|e| e.name.as_str()).collect::<Vec<_>>().join(", "),
-        })
+        all()
+            .find(|e| e.name == name)
+            .ok_or_else(|| ModelsError::Unknown {
+                name: name.to_owned(),
+                manifest: self.dir.join(MANIFEST),
+                known: all()
+                    .map(|e| e.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
     }
 
     /// The path of `entry`'s file after checking that it is there and has its sha256.
@@ -256,7 +264,10 @@ mod tests {
 
     #[test]
     fn a_file_with_its_hash_verifies_and_any_other_is_named_with_both_hashes() {
-        let dir = folder(&[("d/words.txt", b"abc")], &manifest_for("d/words.txt", ABC));
+        let dir = folder(
+            &[("d/words.txt", b"abc")],
+            &manifest_for("d/words.txt", ABC),
+        );
         let m = Models::open(dir.path()).unwrap();
         let e = m.entry("words").unwrap();
         assert_eq!(m.verified(e).unwrap(), dir.path().join("d/words.txt"));
@@ -270,7 +281,12 @@ mod tests {
         std::fs::remove_file(dir.path().join("d/words.txt")).unwrap();
         let err = m.verified(e).unwrap_err();
         assert!(matches!(err, ModelsError::Missing { .. }), "{err}");
-        assert!(m.entry("nanodet").unwrap_err().to_string().contains("it has: words"));
+        assert!(
+            m.entry("nanodet")
+                .unwrap_err()
+                .to_string()
+                .contains("it has: words")
+        );
     }
 
     #[test]
@@ -278,8 +294,14 @@ mod tests {
         let cases = [
             ("{\"format\": 1,", "EOF"),
             (r#"{"format": 2, "models": []}"#, "format 2"),
-            (&manifest_for("../etc/passwd", ABC), "inside the models folder"),
-            (&manifest_for("/etc/passwd", ABC), "inside the models folder"),
+            (
+                &manifest_for("../etc/passwd", ABC),
+                "inside the models folder",
+            ),
+            (
+                &manifest_for("/etc/passwd", ABC),
+                "inside the models folder",
+            ),
             (&manifest_for("w.txt", "abc"), "64 hexadecimal digits"),
             (
                 r#"{"format": 1, "models": [], "extra": 1}"#,
@@ -289,7 +311,10 @@ mod tests {
         for (text, says) in cases {
             let dir = folder(&[], text);
             let err = Models::open(dir.path()).unwrap_err().to_string();
-            assert!(err.contains(says) && err.contains(MANIFEST), "{text}: {err}");
+            assert!(
+                err.contains(says) && err.contains(MANIFEST),
+                "{text}: {err}"
+            );
         }
         let dir = tempfile::tempdir().unwrap();
         assert!(matches!(

@@ -1,0 +1,112 @@
+//! The learned backends on the real models that ship in `models/` and a real photograph.
+//! They need the ONNX Runtime library (tools/setup installs it): without it these tests say
+//! so and pass, unless DALLEBOT_REQUIRE_ONNX is set (tools/test sets it where tools/setup
+//! installs the runtime), when a missing runtime fails them.
+
+use dallebot_operators::detect::{self, DetectParams, NanoDet};
+use dallebot_operators::models::Models;
+use dallebot_operators::onnx::{self, Model, OnnxError, Threads};
+use std::path::{Path, PathBuf};
+
+fn models_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
+}
+
+/// Whether the tests can run: the runtime is there, or it is not required here.
+fn runtime() -> bool {
+    let (path, how) = onnx::runtime_library();
+    if path.is_file() {
+        return true;
+    }
+    if std::env::var_os("DALLEBOT_REQUIRE_ONNX").is_some() {
+        panic!(
+            "DALLEBOT_REQUIRE_ONNX is set but there is no ONNX Runtime at {} ({how}); run tools/setup",
+            path.display()
+        );
+    }
+    eprintln!(
+        "skipped: no ONNX Runtime at {} ({how}); tools/setup installs it",
+        path.display()
+    );
+    false
+}
+
+fn coffee() -> image::RgbImage {
+    image::open(Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/coffee.png"))
+        .unwrap()
+        .to_rgb8()
+}
+
+#[test]
+fn nanodet_finds_the_cup_of_coffee() {
+    if !runtime() {
+        return;
+    }
+    let models = Models::open(&models_dir()).unwrap();
+    let mut det = NanoDet::load(&models, Threads::default()).unwrap();
+    let img = coffee();
+    let found = det.detect(&img, &DetectParams::default()).unwrap();
+    let best = found[0];
+    assert_eq!(detect::COCO[best.class], "cup", "{found:?}");
+    assert!(best.score > 0.4, "{best:?}");
+    // The box a reference decoding of the same model gave on this photo (600 x 400).
+    let reference = detect::Detection {
+        x0: 140.1,
+        y0: 10.5,
+        x1: 426.6,
+        y1: 398.5,
+        score: 0.52,
+        class: 41,
+    };
+    assert!(best.iou(&reference) > 0.85, "{best:?}");
+    // The same image again through the reused buffers gives the same proposals.
+    assert_eq!(det.detect(&img, &DetectParams::default()).unwrap(), found);
+}
+
+#[test]
+fn a_model_that_breaks_its_contract_is_refused_naming_what() {
+    if !runtime() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let real = Models::open(&models_dir()).unwrap();
+    let entry = real.entry("mobilenet-v2-imagenet").unwrap();
+    std::fs::create_dir_all(dir.path().join("embedder")).unwrap();
+    std::fs::copy(real.verified(entry).unwrap(), dir.path().join(&entry.file)).unwrap();
+    let manifest = std::fs::read_to_string(models_dir().join("models.json"))
+        .unwrap()
+        .replace(
+            r#""name": "input", "dtype""#,
+            r#""name": "pixels", "dtype""#,
+        );
+    std::fs::write(dir.path().join("models.json"), manifest).unwrap();
+    let models = Models::open(dir.path()).unwrap();
+    let err = Model::load(&models, "mobilenet-v2-imagenet", Threads::default()).unwrap_err();
+    assert!(matches!(err, OnnxError::Contract { .. }), "{err}");
+    let text = err.to_string();
+    assert!(
+        text.contains("no input `pixels`") && text.contains("`input`"),
+        "{text}"
+    );
+
+    // Not an ONNX file at all, with a manifest that knows its hash: ONNX Runtime's refusal,
+    // naming the file.
+    use sha2::Digest;
+    let junk = b"not a model";
+    let sha: String = sha2::Sha256::digest(junk)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    std::fs::write(dir.path().join(&entry.file), junk).unwrap();
+    let manifest = std::fs::read_to_string(models_dir().join("models.json"))
+        .unwrap()
+        .replace(&entry.sha256, &sha);
+    std::fs::write(dir.path().join("models.json"), manifest).unwrap();
+    let models = Models::open(dir.path()).unwrap();
+    let err = Model::load(&models, "mobilenet-v2-imagenet", Threads::default()).unwrap_err();
+    assert!(matches!(err, OnnxError::Load { .. }), "{err}");
+    assert!(
+        err.to_string().contains("mobilenet_v2_imagenet.onnx"),
+        "{err}"
+    );
+}
