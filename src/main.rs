@@ -5,7 +5,7 @@ mod commands;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use commands::{dataflow, figures, plan, processes, recording, run};
+use commands::{dataflow, figures, models, plan, processes, recording, run};
 use dallebot::diagnostic::Diagnostics;
 use std::process::ExitCode;
 
@@ -44,6 +44,8 @@ enum Command {
     Scene(figures::SceneArgs),
     /// Figures on synthetic scenes with ground truth (the README's figures).
     Eval(figures::EvalArgs),
+    /// List the models and data files of the learned backends, each verified by sha256.
+    Models(models::ModelsArgs),
     /// Print the JSON Schema of dataflow.yaml.
     Schema,
     /// List the operators a descriptor can name, with their inputs, outputs and parameters.
@@ -81,6 +83,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Plan(args) => done(plan::plan(args)),
         Command::Scene(args) => done(figures::scene(args)),
         Command::Eval(args) => done(figures::eval(args)),
+        Command::Models(args) => done(models::models(args)),
         Command::Schema => {
             print!("{}", dallebot::descriptor::json_schema());
             Ok(ExitCode::SUCCESS)

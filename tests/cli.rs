@@ -141,3 +141,32 @@ fn the_root_dataflow_validates() {
     let o = dallebot(&["validate", "dataflow.yaml"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+#[test]
+fn models_verifies_every_file_and_names_the_one_that_changed() {
+    let o = dallebot(&["models"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("nanodet-m-coco"), "{}", stdout(&o));
+
+    // A copy of the folder with the class names cut short.
+    let dir = tempfile::tempdir().unwrap();
+    let models = root().join("models");
+    std::fs::copy(models.join("models.json"), dir.path().join("models.json")).unwrap();
+    std::fs::create_dir_all(dir.path().join("embedder")).unwrap();
+    let names = std::fs::read(models.join("embedder/imagenet_classes.txt")).unwrap();
+    std::fs::write(
+        dir.path().join("embedder/imagenet_classes.txt"),
+        &names[..names.len() / 2],
+    )
+    .unwrap();
+    let o = dallebot(&["models", "--models", path_str(dir.path())]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_clear_failure(
+        &o,
+        &[
+            "imagenet_classes.txt",
+            "0b0f9fee7c952f257418d62aa701f023a9da13b443a14f5c4291e5724d92967c",
+            "nanodet_m_416_coco.onnx` is missing",
+        ],
+    );
+}

@@ -2,6 +2,7 @@
 
 pub mod dataflow;
 pub mod figures;
+pub mod models;
 pub mod plan;
 pub mod processes;
 pub mod recording;
