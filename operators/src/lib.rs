@@ -14,6 +14,7 @@
 pub mod describe;
 pub mod detect;
 pub mod distance;
+pub mod embed;
 pub mod eval;
 pub mod image_file;
 pub mod imagine;

@@ -110,3 +110,32 @@ fn a_model_that_breaks_its_contract_is_refused_naming_what() {
         "{err}"
     );
 }
+
+#[test]
+fn mobilenet_names_the_coffee_and_embeds_a_mirror_near_itself() {
+    use dallebot_operators::embed::{self, MobileNet};
+    if !runtime() {
+        return;
+    }
+    let models = Models::open(&models_dir()).unwrap();
+    let mut net = MobileNet::load(&models, Threads::default()).unwrap();
+    let img = coffee();
+    let a = net.analyse(&img).unwrap();
+    let top: Vec<&str> = net.top(&a, 3).iter().map(|(n, _)| *n).collect();
+    assert_eq!(top[0], "espresso", "{top:?}");
+    assert!(top.contains(&"cup"), "{top:?}");
+    assert_eq!(
+        (a.embedding.len(), a.grid, a.features.len()),
+        (1280, 7, 1280 * 49)
+    );
+    let mirror = net
+        .analyse(&image::imageops::flip_horizontal(&img))
+        .unwrap();
+    let cup = net
+        .analyse(&image::imageops::crop_imm(&img, 140, 10, 287, 388).to_image())
+        .unwrap();
+    // A reference run of the same model: 0.98 for the mirror, 0.90 for the cup's crop.
+    assert!(embed::cosine(&a.embedding, &mirror.embedding) > 0.95);
+    let crop = embed::cosine(&a.embedding, &cup.embedding);
+    assert!(crop > 0.8 && crop < 0.97, "{crop}");
+}

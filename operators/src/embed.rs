@@ -1,0 +1,146 @@
+//! What a learned image model says about an object's crop: MobileNetV2 (ImageNet) through
+//! ONNX Runtime gives a 1280-d embedding (the mean-pooled last feature map, for matching real
+//! objects to generated twins), the ImageNet class logits (for nouns) and the feature map
+//! itself (for the semantic loss that tells a symmetric object's two ends apart).
+
+use crate::models::{Models, ModelsError};
+use crate::onnx::{Model, OnnxError, Threads};
+use image::RgbImage;
+
+/// The model's name in the manifest, and its class names'.
+pub const MODEL: &str = "mobilenet-v2-imagenet";
+pub const CLASS_NAMES: &str = "imagenet-classes";
+/// Input side, pixels.
+pub const SIDE: u32 = 224;
+const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+const STD: [f32; 3] = [0.229, 0.224, 0.225];
+/// Embedding and feature-map channels.
+pub const CHANNELS: usize = 1280;
+pub const CLASSES: usize = 1000;
+
+/// One crop analysed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Analysis {
+    /// Unit length.
+    pub embedding: Vec<f32>,
+    pub logits: Vec<f32>,
+    /// CHANNELS x grid x grid, channel-major (7 x 7 for a 224 px input).
+    pub features: Vec<f32>,
+    pub grid: usize,
+}
+
+/// The crop as the model's input: resized to 224 x 224 (bilinear), RGB scaled to [0, 1] and
+/// normalised by ImageNet's statistics, planar.
+pub fn preprocess(crop: &RgbImage, out: &mut Vec<f32>) {
+    let small = image::imageops::resize(crop, SIDE, SIDE, image::imageops::FilterType::Triangle);
+    let plane = (SIDE * SIDE) as usize;
+    out.clear();
+    out.resize(3 * plane, 0.0);
+    for (i, p) in small.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * plane + i] = (p.0[c] as f32 / 255.0 - MEAN[c]) / STD[c];
+        }
+    }
+}
+
+/// Cosine similarity of two embeddings (1 for the same direction).
+pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
+    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    let na: f32 = a.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let nb: f32 = b.iter().map(|x| x * x).sum::<f32>().sqrt();
+    if na > 0.0 && nb > 0.0 {
+        dot / (na * nb)
+    } else {
+        0.0
+    }
+}
+
+/// MobileNetV2 loaded once, with its class names and a reused input buffer.
+pub struct MobileNet {
+    model: Model,
+    pub class_names: Vec<String>,
+    input: Vec<f32>,
+}
+
+impl MobileNet {
+    pub fn load(models: &Models, threads: Threads) -> Result<MobileNet, OnnxError> {
+        let names = models.entry(CLASS_NAMES)?;
+        let path = models.verified(names)?;
+        let text = std::fs::read_to_string(&path).map_err(|error| ModelsError::Unreadable {
+            name: names.name.clone(),
+            path: path.clone(),
+            error,
+        })?;
+        let class_names: Vec<String> = text.lines().map(str::to_owned).collect();
+        if class_names.len() != CLASSES {
+            return Err(OnnxError::Contract {
+                name: names.name.clone(),
+                path,
+                what: format!("{} class names, the model has {CLASSES}", class_names.len()),
+            });
+        }
+        Ok(MobileNet {
+            model: Model::load(models, MODEL, threads)?,
+            class_names,
+            input: Vec::new(),
+        })
+    }
+
+    /// Embedding, logits and feature map of one crop.
+    pub fn analyse(&mut self, crop: &RgbImage) -> Result<Analysis, OnnxError> {
+        preprocess(crop, &mut self.input);
+        let side = SIDE as usize;
+        self.model.run(&self.input, &[1, 3, side, side], |out| {
+            // The manifest's outputs: logits, features, embedding.
+            let mut embedding = out[2].1.to_vec();
+            let norm = embedding
+                .iter()
+                .map(|x| x * x)
+                .sum::<f32>()
+                .sqrt()
+                .max(1e-12);
+            embedding.iter_mut().for_each(|x| *x /= norm);
+            Analysis {
+                embedding,
+                logits: out[0].1.to_vec(),
+                features: out[1].1.to_vec(),
+                grid: out[1].0.get(2).copied().unwrap_or(0) as usize,
+            }
+        })
+    }
+
+    /// The `k` most likely ImageNet classes of an analysis, with their logits.
+    pub fn top(&self, a: &Analysis, k: usize) -> Vec<(&str, f32)> {
+        let mut order: Vec<usize> = (0..a.logits.len()).collect();
+        order.sort_by(|&i, &j| a.logits[j].total_cmp(&a.logits[i]).then(i.cmp(&j)));
+        order
+            .into_iter()
+            .take(k)
+            .map(|i| (self.class_names[i].as_str(), a.logits[i]))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn preprocessing_normalises_each_channel_planar() {
+        let img = RgbImage::from_pixel(10, 6, image::Rgb([255, 0, 128]));
+        let mut x = Vec::new();
+        preprocess(&img, &mut x);
+        let plane = (SIDE * SIDE) as usize;
+        assert_eq!(x.len(), 3 * plane);
+        assert!((x[0] - (1.0 - 0.485) / 0.229).abs() < 1e-5);
+        assert!((x[plane + 7] - (0.0 - 0.456) / 0.224).abs() < 1e-5);
+        assert!((x[2 * plane + 99] - (128.0 / 255.0 - 0.406) / 0.225).abs() < 1e-5);
+    }
+
+    #[test]
+    fn cosine_of_directions() {
+        assert!((cosine(&[1.0, 0.0], &[2.0, 0.0]) - 1.0).abs() < 1e-6);
+        assert!(cosine(&[1.0, 0.0], &[0.0, 3.0]).abs() < 1e-6);
+        assert_eq!(cosine(&[0.0, 0.0], &[1.0, 0.0]), 0.0);
+    }
+}
