@@ -30,3 +30,4 @@ pub mod prompt;
 pub mod report;
 pub mod segment;
 pub mod select;
+pub mod vocabulary;

@@ -139,3 +139,26 @@ fn mobilenet_names_the_coffee_and_embeds_a_mirror_near_itself() {
     let crop = embed::cosine(&a.embedding, &cup.embedding);
     assert!(crop > 0.8 && crop < 0.97, "{crop}");
 }
+
+#[test]
+fn the_coffee_is_a_cup_by_the_learned_nouns() {
+    use dallebot_operators::embed::MobileNet;
+    use dallebot_operators::vocabulary::{self, Evidence, NounParams};
+    if !runtime() {
+        return;
+    }
+    let models = Models::open(&models_dir()).unwrap();
+    let mut net = MobileNet::load(&models, Threads::default()).unwrap();
+    let img = coffee();
+    let cup = image::imageops::crop_imm(&img, 140, 10, 287, 388).to_image();
+    let a = net.analyse(&cup).unwrap();
+    let e = Evidence {
+        logits: &a.logits,
+        imagenet: &net.class_names,
+        coco: Some((41, 0.52)),
+        mask: None,
+    };
+    let (noun, confidence) = vocabulary::noun(&e, &NounParams::default());
+    assert_eq!(noun, "cup");
+    assert!(confidence > 0.5, "{confidence}");
+}
