@@ -26,9 +26,17 @@ pub struct Description {
     pub embedding: Vec<f32>,
 }
 
-/// A backend that captions and embeds object crops (classical here; ONNX later).
-pub trait Describer {
-    fn describe(&self, image: &RgbImage, mask: &Mask) -> Description;
+/// A backend that names and embeds the object of a mask: the classical one here, the
+/// learned one in [`crate::learned`]. Shared between the threads that analyse candidates.
+pub trait Describer: Send + Sync {
+    fn describe(&self, image: &RgbImage, mask: &Mask) -> Result<Description, DescribeError>;
+}
+
+/// Why an object could not be described.
+#[derive(Debug, thiserror::Error)]
+pub enum DescribeError {
+    #[error(transparent)]
+    Onnx(#[from] crate::onnx::OnnxError),
 }
 
 /// Shape descriptors, invariant to rotation and (mostly) to scale, plus log size.
@@ -229,7 +237,7 @@ fn prototypes() -> &'static Prototypes {
 pub struct Classical;
 
 impl Describer for Classical {
-    fn describe(&self, image: &RgbImage, mask: &Mask) -> Description {
+    fn describe(&self, image: &RgbImage, mask: &Mask) -> Result<Description, DescribeError> {
         let p = prototypes();
         let raw = raw_descriptor(image, mask);
         let z: Vec<f32> = raw.iter().zip(&p.scale).map(|(x, s)| x * s).collect();
@@ -269,12 +277,12 @@ impl Describer for Classical {
         for x in &mut embedding {
             *x /= norm;
         }
-        Description {
+        Ok(Description {
             noun: class.noun().to_owned(),
             caption: format!("a {} on a table", class.noun()),
             confidence: wk / total,
             embedding,
-        }
+        })
     }
 }
 
@@ -302,7 +310,7 @@ mod tests {
             for style in [Style::Real, Style::Generated] {
                 for seed in [7u64, 8] {
                     let (img, mask) = prototype(class, style, seed * 31 + class as u64);
-                    let got = d.describe(&img, &mask);
+                    let got = d.describe(&img, &mask).unwrap();
                     if got.noun != class.noun() {
                         wrong.push(format!("{class} ({style:?}) → {}", got.noun));
                     }
@@ -321,13 +329,13 @@ mod tests {
             .iter()
             .map(|&c| {
                 let (i, m) = prototype(c, Style::Real, 500 + c as u64);
-                d.describe(&i, &m)
+                d.describe(&i, &m).unwrap()
             })
             .collect();
         let mut confused = Vec::new();
         for (k, &c) in Class::ALL.iter().enumerate() {
             let (i, m) = prototype(c, Style::Generated, 900 + c as u64);
-            let g = d.describe(&i, &m);
+            let g = d.describe(&i, &m).unwrap();
             let own = cosine(&real[k].embedding, &g.embedding);
             let rivals: Vec<String> = real
                 .iter()

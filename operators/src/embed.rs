@@ -43,18 +43,6 @@ pub fn preprocess(crop: &RgbImage, out: &mut Vec<f32>) {
     }
 }
 
-/// Cosine similarity of two embeddings (1 for the same direction).
-pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    let na: f32 = a.iter().map(|x| x * x).sum::<f32>().sqrt();
-    let nb: f32 = b.iter().map(|x| x * x).sum::<f32>().sqrt();
-    if na > 0.0 && nb > 0.0 {
-        dot / (na * nb)
-    } else {
-        0.0
-    }
-}
-
 /// MobileNetV2 loaded once, with its class names and a reused input buffer.
 pub struct MobileNet {
     model: Model,
@@ -135,12 +123,5 @@ mod tests {
         assert!((x[0] - (1.0 - 0.485) / 0.229).abs() < 1e-5);
         assert!((x[plane + 7] - (0.0 - 0.456) / 0.224).abs() < 1e-5);
         assert!((x[2 * plane + 99] - (128.0 / 255.0 - 0.406) / 0.225).abs() < 1e-5);
-    }
-
-    #[test]
-    fn cosine_of_directions() {
-        assert!((cosine(&[1.0, 0.0], &[2.0, 0.0]) - 1.0).abs() < 1e-6);
-        assert!(cosine(&[1.0, 0.0], &[0.0, 3.0]).abs() < 1e-6);
-        assert_eq!(cosine(&[0.0, 0.0], &[1.0, 0.0]), 0.0);
     }
 }

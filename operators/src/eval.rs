@@ -3,6 +3,7 @@
 //! and how well pose estimation recovers known moves. `dallebot eval` prints these figures
 //! and the integration tests hold them to the acceptance thresholds.
 
+use crate::describe::Classical;
 use crate::imagine::{Imaginer, Procedural, Request};
 use crate::pose;
 use crate::prompt::{MaskParams, Region, inpaint_mask};
@@ -159,7 +160,8 @@ pub fn run_selection(
     let seg = segment::segment(&view.rgb, &segment::Params::default());
     let masks: Vec<Mask> = seg.objects.iter().map(|o| o.mask.clone()).collect();
     let stays = default_stationary();
-    let real = select::seen_objects(&view.rgb, &masks, &stays);
+    let real = select::seen_objects(&Classical, &view.rgb, &masks, &stays)
+        .expect("the classical describer does not fail");
     let (w, h) = view.rgb.dimensions();
     let regions: Vec<Region> = real
         .iter()
@@ -195,7 +197,8 @@ pub fn run_selection(
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
-    let generated = select::candidates_objects(&images, &view.rgb, &kept, &stays);
+    let generated = select::candidates_objects(&Classical, &images, &view.rgb, &kept, &stays)
+        .expect("the classical describer does not fail");
     let selection = select::select(&real, &generated, w, h);
     (real, generated, candidates, selection)
 }

@@ -19,6 +19,7 @@ pub mod eval;
 pub mod image_file;
 pub mod imagine;
 pub mod layout;
+pub mod learned;
 pub mod messages;
 pub mod models;
 pub mod nodes;

@@ -3,7 +3,7 @@
 //! by the cosine similarity of their embeddings with the Hungarian algorithm, and keep the
 //! candidate with the best total similarity. Every decision is part of the result.
 
-use crate::describe::{Classical, Describer, cosine};
+use crate::describe::{DescribeError, Describer, cosine};
 use crate::segment;
 use dallebot_types::Mask;
 use image::RgbImage;
@@ -165,50 +165,59 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], width: u32, height: u32) 
     Selection { verdicts, chosen }
 }
 
-/// Seen objects of an image: descriptions, and movable unless their noun is one of
-/// `stationary`.
-pub fn seen_objects(img: &RgbImage, masks: &[Mask], stationary: &[String]) -> Vec<Seen> {
+/// Seen objects of an image: described by `describer`, and movable unless their noun is one
+/// of `stationary`.
+pub fn seen_objects(
+    describer: &dyn Describer,
+    img: &RgbImage,
+    masks: &[Mask],
+    stationary: &[String],
+) -> Result<Vec<Seen>, DescribeError> {
     masks
         .iter()
         .map(|m| {
-            let desc = Classical.describe(img, m);
+            let desc = describer.describe(img, m)?;
             let movable = !stationary.contains(&desc.noun);
-            Seen {
+            Ok(Seen {
                 mask: m.clone(),
                 noun: desc.noun,
                 movable,
                 embedding: desc.embedding,
-            }
+            })
         })
         .collect()
 }
 
 /// The objects of a generated candidate: segmented, the kept stationary objects taken apart
-/// from what was placed on them, and described.
+/// from what was placed on them, and described by the real objects' describer.
 pub fn candidate_objects(
+    describer: &dyn Describer,
     image: &RgbImage,
     initial: &RgbImage,
     kept: &[&Mask],
     stationary: &[String],
-) -> Vec<Seen> {
+) -> Result<Vec<Seen>, DescribeError> {
     let p = segment::Params::default();
     let seg = segment::segment(image, &p);
     let masks = segment::split_kept(&seg, image, initial, kept, &p);
-    seen_objects(image, &masks, stationary)
+    seen_objects(describer, image, &masks, stationary)
 }
 
 /// [`candidate_objects`] of every candidate, in candidate order, each on a thread of its
 /// own (the results do not depend on it).
 pub fn candidates_objects(
+    describer: &dyn Describer,
     images: &[RgbImage],
     initial: &RgbImage,
     kept: &[&Mask],
     stationary: &[String],
-) -> Vec<Vec<Seen>> {
+) -> Result<Vec<Vec<Seen>>, DescribeError> {
     std::thread::scope(|s| {
         let running: Vec<_> = images
             .iter()
-            .map(|img| s.spawn(move || candidate_objects(img, initial, kept, stationary)))
+            .map(|img| {
+                s.spawn(move || candidate_objects(describer, img, initial, kept, stationary))
+            })
             .collect();
         running
             .into_iter()

@@ -113,7 +113,8 @@ fn a_model_that_breaks_its_contract_is_refused_naming_what() {
 
 #[test]
 fn mobilenet_names_the_coffee_and_embeds_a_mirror_near_itself() {
-    use dallebot_operators::embed::{self, MobileNet};
+    use dallebot_operators::describe::cosine;
+    use dallebot_operators::embed::MobileNet;
     if !runtime() {
         return;
     }
@@ -135,8 +136,8 @@ fn mobilenet_names_the_coffee_and_embeds_a_mirror_near_itself() {
         .analyse(&image::imageops::crop_imm(&img, 140, 10, 287, 388).to_image())
         .unwrap();
     // A reference run of the same model: 0.98 for the mirror, 0.90 for the cup's crop.
-    assert!(embed::cosine(&a.embedding, &mirror.embedding) > 0.95);
-    let crop = embed::cosine(&a.embedding, &cup.embedding);
+    assert!(cosine(&a.embedding, &mirror.embedding) > 0.95);
+    let crop = cosine(&a.embedding, &cup.embedding);
     assert!(crop > 0.8 && crop < 0.97, "{crop}");
 }
 

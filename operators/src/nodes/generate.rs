@@ -1,6 +1,7 @@
 //! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
 
-use super::{failed, list, param, param_err, param_from, read_rgb};
+use super::{describer, failed, list, param, param_err, param_from, read_rgb};
+use crate::describe::Describer;
 use crate::imagine::{Candidate, Imaginer, Procedural, Request};
 use crate::messages::{
     CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
@@ -13,6 +14,7 @@ use dallebot_scene::Class;
 use dallebot_shm::frame::Frame;
 use dallebot_types::Mask;
 use image::RgbImage;
+use std::sync::Arc;
 
 enum ImagineBackend {
     Procedural(Procedural),
@@ -143,6 +145,7 @@ fn procedural(
 struct SelectNode {
     attempts: u32,
     history: Vec<String>,
+    describer: Arc<dyn Describer>,
 }
 
 impl Operator for SelectNode {
@@ -162,7 +165,27 @@ impl Operator for SelectNode {
             .filter(|o| !o.movable)
             .map(|o| &o.mask)
             .collect();
-        let generated = select::candidates_objects(&images, &initial, &kept, &d.stationary);
+        // Compared by cosine, the two sides' embeddings must come from one describer.
+        let probe = d.objects.first().map(|o| o.embedding.len());
+        let generated = select::candidates_objects(
+            self.describer.as_ref(),
+            &images,
+            &initial,
+            &kept,
+            &d.stationary,
+        )
+        .map_err(failed)?;
+        if let Some(mismatch) = generated
+            .iter()
+            .flatten()
+            .map(|g| g.embedding.len())
+            .find(|&n| Some(n) != probe && probe.is_some())
+        {
+            return Err(failed(format!(
+                "the real objects' embeddings have {} values and the candidates' {mismatch}: give `describe.backend` and `select.embedder` the same backend",
+                probe.unwrap_or(0)
+            )));
+        }
         let s = select::select(&d.objects, &generated, d.width, d.height);
         match s.chosen {
             Some(k) => ctx.send(
@@ -254,11 +277,16 @@ pub(super) fn register(r: &mut Registry) {
         summary: "filters candidates, matches objects (cosine + Hungarian), keeps the best; asks for another batch if none passes",
         inputs: vec![PortSpec::of::<Candidates>("candidates"), PortSpec::of::<Described>("described"), PortSpec::of::<Frame>("rgb")],
         outputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Resample>("resample")],
-        params: vec![param("attempts", Int, Some("3"), "batches to try before giving up")],
+        params: vec![
+            param("attempts", Int, Some("3"), "batches to try before giving up"),
+            param("embedder", Text, Some("classical"), "describer of the candidates' objects, as `describe.backend`: `classical` or `onnx`"),
+            param("models", Text, Some(""), "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)"),
+        ],
         build: |p| {
             Ok(Box::new(SelectNode {
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
+                describer: describer("embedder", p.text("embedder")?, p.text("models")?)?,
             }))
         },
     });

@@ -71,3 +71,32 @@ pub fn register(r: &mut Registry) {
     arm::register(r);
     report::register(r);
 }
+
+/// The describer a node's `param` names: `classical`, or `onnx` (MobileNetV2 and the plain
+/// nouns, loaded once from the models folder `models`, empty for the default one).
+fn describer(
+    param: &str,
+    backend: &str,
+    models: &str,
+) -> Result<std::sync::Arc<dyn crate::describe::Describer>, OperatorError> {
+    use crate::learned::LearnedDescriber;
+    use crate::models::{Models, default_dir};
+    match backend {
+        "classical" => Ok(std::sync::Arc::new(crate::describe::Classical)),
+        "onnx" => {
+            let dir = if models.is_empty() {
+                default_dir()
+            } else {
+                models.into()
+            };
+            let models = Models::open(&dir).map_err(|e| param_err("models", e.to_string()))?;
+            let d = LearnedDescriber::load(&models, Default::default(), Default::default())
+                .map_err(|e| param_err(param, e.to_string()))?;
+            Ok(std::sync::Arc::new(d))
+        }
+        other => Err(param_err(
+            param,
+            format!("`{other}` is not a describer; use `classical` or `onnx`"),
+        )),
+    }
+}

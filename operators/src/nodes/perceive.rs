@@ -1,7 +1,7 @@
 //! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
 
-use super::{failed, list, param, param_from};
-use crate::describe::{Classical, Describer};
+use super::{describer, failed, list, param, param_from};
+use crate::describe::Describer;
 use crate::messages::{Described, Objects, Prompted, frame_rgb};
 use crate::prompt::{self, MaskParams, Region};
 use crate::segment;
@@ -10,6 +10,7 @@ use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
 use dallebot_shm::frame::Frame;
+use std::sync::Arc;
 
 struct SegmentNode(segment::Params);
 
@@ -36,6 +37,7 @@ impl Operator for SegmentNode {
 }
 
 struct DescribeNode {
+    describer: Arc<dyn Describer>,
     stationary: Vec<String>,
 }
 
@@ -43,11 +45,10 @@ impl Operator for DescribeNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
         let objects: Objects = ctx.require("objects")?;
-        let d = Classical;
         let mut seen = Vec::new();
         let mut captions = Vec::new();
         for m in &objects.masks {
-            let desc = d.describe(&rgb, m);
+            let desc = self.describer.describe(&rgb, m).map_err(failed)?;
             seen.push(Seen {
                 mask: m.clone(),
                 movable: !self.stationary.contains(&desc.noun),
@@ -153,20 +154,35 @@ fn describe_spec() -> OperatorSpec {
     use ParamKind::*;
     OperatorSpec {
         name: "describe",
-        summary: "a noun, caption and visual embedding per object (classical backend)",
+        summary: "a noun, caption and visual embedding per object (`classical` or `onnx` backend)",
         inputs: vec![
             PortSpec::of::<Frame>("rgb"),
             PortSpec::of::<Objects>("objects"),
         ],
         outputs: vec![PortSpec::of::<Described>("described")],
-        params: vec![param(
-            "stationary",
-            Text,
-            Some("basket"),
-            "nouns of objects the robot must not move, comma-separated",
-        )],
+        params: vec![
+            param(
+                "stationary",
+                Text,
+                Some("basket"),
+                "nouns of objects the robot must not move, comma-separated",
+            ),
+            param(
+                "backend",
+                Text,
+                Some("classical"),
+                "`classical` (prototypes of the synthesiser's classes) or `onnx` (MobileNetV2 embedding, plain nouns; needs ONNX Runtime)",
+            ),
+            param(
+                "models",
+                Text,
+                Some(""),
+                "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)",
+            ),
+        ],
         build: |p| {
             Ok(Box::new(DescribeNode {
+                describer: describer("backend", p.text("backend")?, p.text("models")?)?,
                 stationary: list(p.text("stationary")?),
             }))
         },
