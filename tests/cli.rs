@@ -170,3 +170,17 @@ fn models_verifies_every_file_and_names_the_one_that_changed() {
         ],
     );
 }
+
+#[test]
+fn eval_photos_scores_every_photograph_against_its_ground_truth() {
+    let o = dallebot(&["eval", "photos", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["objects"], 46);
+    assert_eq!(r["photos"].as_array().unwrap().len(), 8);
+    let found = r["found"].as_u64().unwrap();
+    assert!(found > 0 && found <= 46, "{r}");
+
+    let o = dallebot(&["eval", "photos", "--truth", "no/such/truth.json"]);
+    assert_clear_failure(&o, &["no/such/truth.json"]);
+}

@@ -24,6 +24,7 @@ pub mod messages;
 pub mod models;
 pub mod nodes;
 pub mod onnx;
+pub mod photos;
 pub mod plan;
 pub mod pose;
 pub mod project;

@@ -49,6 +49,15 @@ pub struct EvalArgs {
     /// Machine-readable output.
     #[arg(long)]
     json: bool,
+    /// photos: the ground-truth file of the photographs.
+    #[arg(long, default_value = "tests/photos/truth.json", value_name = "FILE")]
+    truth: PathBuf,
+    /// photos: what finds the objects: the classical segmenter, or the detector's boxes.
+    #[arg(long, value_enum, default_value = "classical")]
+    segment: Finder,
+    /// photos: what names them: `classical` or `onnx`.
+    #[arg(long, default_value = "classical")]
+    describe: String,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -56,10 +65,23 @@ enum EvalWhat {
     Segmentation,
     Selection,
     Pose,
+    /// Perception on real photographs with hand-made ground truth (tests/photos/).
+    Photos,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Finder {
+    Classical,
+    Detector,
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
-    let EvalArgs { what, seeds, json } = args;
+    if let EvalWhat::Photos = args.what {
+        return eval_photos(&args);
+    }
+    let EvalArgs {
+        what, seeds, json, ..
+    } = args;
     use dallebot_operators::eval;
     let range = seeds
         .split_once("..")
@@ -81,6 +103,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             serde_json::to_value(eval::evaluate_selection(range, &mut progress))?
         }
         EvalWhat::Pose => serde_json::to_value(eval::evaluate_pose(range.start, total as usize))?,
+        EvalWhat::Photos => unreachable!("handled above"),
     };
     if show {
         eprintln!();
@@ -90,6 +113,74 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     } else {
         print!("{}", eval_text(&report));
     }
+    Ok(())
+}
+
+/// `dallebot eval photos`: found objects, false objects and nouns per photo and in all.
+fn eval_photos(args: &EvalArgs) -> Result<()> {
+    use dallebot_operators::detect::{DetectParams, NanoDet};
+    use dallebot_operators::models::{Models, default_dir};
+    use dallebot_operators::{photos, segment};
+    use dallebot_types::Mask;
+    let describer = dallebot_operators::nodes::describer_for(&args.describe, "")
+        .map_err(|e| anyhow::anyhow!("--describe: {e}"))?;
+    let mut find: Box<photos::Find> = match args.segment {
+        Finder::Classical => Box::new(|img: &image::RgbImage| {
+            let seg = segment::segment(img, &segment::Params::default());
+            Ok(seg.objects.into_iter().map(|o| o.mask).collect())
+        }),
+        Finder::Detector => {
+            let models = Models::open(&default_dir())?;
+            let mut det = NanoDet::load(&models, Default::default())?;
+            Box::new(move |img: &image::RgbImage| {
+                let found = det
+                    .detect(img, &DetectParams::default())
+                    .map_err(|e| e.to_string())?;
+                Ok(found
+                    .iter()
+                    .map(|d| {
+                        let (x0, y0) = (d.x0.floor() as u32, d.y0.floor() as u32);
+                        let (x1, y1) = (d.x1.ceil() as u32, d.y1.ceil() as u32);
+                        Mask::from_box(x0, y0, (x1 - x0).max(1), (y1 - y0).max(1), |_, _| true)
+                    })
+                    .collect())
+            })
+        }
+    };
+    let show = std::io::stderr().is_terminal();
+    let mut progress = |done: usize| {
+        if show {
+            eprint!("\r{done} photos");
+        }
+    };
+    let r = photos::evaluate(&args.truth, &mut find, describer.as_ref(), &mut progress)?;
+    if show {
+        eprintln!();
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!(
+        "{:<34} {:>7} {:>5} {:>5} {:>11}",
+        "photo", "objects", "found", "false", "nouns right"
+    );
+    for p in &r.photos {
+        println!(
+            "{:<34} {:>7} {:>5} {:>5} {:>11}",
+            p.file, p.objects, p.found, p.false_objects, p.nouns_right
+        );
+    }
+    println!(
+        "{:<34} {:>7} {:>5} {:>5} {:>11}",
+        "all", r.objects, r.found, r.false_objects, r.nouns_right
+    );
+    println!(
+        "found {:.0} % of the objects, {} false objects, nouns right for {:.0} % of those found",
+        100.0 * r.found_rate(),
+        r.false_objects,
+        100.0 * r.noun_rate()
+    );
     Ok(())
 }
 

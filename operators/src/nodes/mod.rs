@@ -72,13 +72,21 @@ pub fn register(r: &mut Registry) {
     report::register(r);
 }
 
-/// The describer a node's `param` names: `classical`, or `onnx` (MobileNetV2 and the plain
-/// nouns, loaded once from the models folder `models`, empty for the default one).
+/// The describer a node's `param` names (see [`describer_for`]).
 fn describer(
     param: &str,
     backend: &str,
     models: &str,
 ) -> Result<std::sync::Arc<dyn crate::describe::Describer>, OperatorError> {
+    describer_for(backend, models).map_err(|e| param_err(param, e))
+}
+
+/// The describer `backend` names: `classical`, or `onnx` (MobileNetV2 and the plain nouns,
+/// loaded once from the models folder `models`, empty for the default one); or why not.
+pub fn describer_for(
+    backend: &str,
+    models: &str,
+) -> Result<std::sync::Arc<dyn crate::describe::Describer>, String> {
     use crate::learned::LearnedDescriber;
     use crate::models::{Models, default_dir};
     match backend {
@@ -89,14 +97,13 @@ fn describer(
             } else {
                 models.into()
             };
-            let models = Models::open(&dir).map_err(|e| param_err("models", e.to_string()))?;
+            let models = Models::open(&dir).map_err(|e| e.to_string())?;
             let d = LearnedDescriber::load(&models, Default::default(), Default::default())
-                .map_err(|e| param_err(param, e.to_string()))?;
+                .map_err(|e| e.to_string())?;
             Ok(std::sync::Arc::new(d))
         }
-        other => Err(param_err(
-            param,
-            format!("`{other}` is not a describer; use `classical` or `onnx`"),
+        other => Err(format!(
+            "`{other}` is not a describer; use `classical` or `onnx`"
         )),
     }
 }

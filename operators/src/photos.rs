@@ -1,0 +1,255 @@
+//! Perception scored on real photographs with hand-made ground truth (`tests/photos/`): how
+//! many of the objects a segmentation finds (box IoU >= 0.5, one to one), how many of its
+//! objects are not there, and how many found objects it names right.
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A box: (x0, y0, x1, y1) in pixels, x1 and y1 exclusive.
+pub type Box4 = [f64; 4];
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TruthObject {
+    pub noun: String,
+    #[serde(rename = "box")]
+    pub bbox: Box4,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TruthPhoto {
+    /// Relative to the truth file's folder.
+    pub file: String,
+    pub width: u32,
+    pub height: u32,
+    #[serde(default)]
+    pub view: String,
+    pub objects: Vec<TruthObject>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TruthFile {
+    pub format: u32,
+    #[serde(default)]
+    pub note: String,
+    pub photos: Vec<TruthPhoto>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TruthError {
+    #[error("cannot read `{path}`: {error}")]
+    Read {
+        path: PathBuf,
+        error: std::io::Error,
+    },
+    #[error("`{path}` is not a ground-truth file: {reason}")]
+    Invalid { path: PathBuf, reason: String },
+}
+
+/// Reads and checks a ground-truth file: format 1, boxes inside their photo and not empty.
+pub fn read_truth(path: &Path) -> Result<TruthFile, TruthError> {
+    let text = std::fs::read_to_string(path).map_err(|error| TruthError::Read {
+        path: path.to_owned(),
+        error,
+    })?;
+    let bad = |reason: String| TruthError::Invalid {
+        path: path.to_owned(),
+        reason,
+    };
+    let t: TruthFile = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    if t.format != 1 {
+        return Err(bad(format!(
+            "format {} (this dallebot reads format 1)",
+            t.format
+        )));
+    }
+    for p in &t.photos {
+        for (k, o) in p.objects.iter().enumerate() {
+            let [x0, y0, x1, y1] = o.bbox;
+            let inside = 0.0 <= x0 && x0 < x1 && x1 <= p.width as f64;
+            if !(inside && 0.0 <= y0 && y0 < y1 && y1 <= p.height as f64) {
+                return Err(bad(format!(
+                    "`{}`, object {k} ({}): box {:?} is empty or outside the {} x {} photo",
+                    p.file, o.noun, o.bbox, p.width, p.height
+                )));
+            }
+        }
+    }
+    Ok(t)
+}
+
+pub fn iou(a: &Box4, b: &Box4) -> f64 {
+    let w = (a[2].min(b[2]) - a[0].max(b[0])).max(0.0);
+    let h = (a[3].min(b[3]) - a[1].max(b[1])).max(0.0);
+    let inter = w * h;
+    let area = |r: &Box4| (r[2] - r[0]) * (r[3] - r[1]);
+    let union = area(a) + area(b) - inter;
+    if union > 0.0 { inter / union } else { 0.0 }
+}
+
+/// One photo's figures.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhotoScore {
+    pub file: String,
+    pub objects: usize,
+    pub found: usize,
+    pub false_objects: usize,
+    /// Found objects whose noun is the truth's.
+    pub nouns_right: usize,
+}
+
+/// Matches found objects (box and noun) to the truth one to one, best IoU first, and counts.
+pub fn score(file: &str, truth: &[TruthObject], found: &[(Box4, String)]) -> PhotoScore {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, t) in truth.iter().enumerate() {
+        for (j, (b, _)) in found.iter().enumerate() {
+            let v = iou(&t.bbox, b);
+            if v >= 0.5 {
+                pairs.push((v, i, j));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let (mut truth_used, mut found_used) = (vec![false; truth.len()], vec![false; found.len()]);
+    let mut s = PhotoScore {
+        file: file.to_owned(),
+        objects: truth.len(),
+        ..PhotoScore::default()
+    };
+    for (_, i, j) in pairs {
+        if truth_used[i] || found_used[j] {
+            continue;
+        }
+        truth_used[i] = true;
+        found_used[j] = true;
+        s.found += 1;
+        s.nouns_right += (found[j].1 == truth[i].noun) as usize;
+    }
+    s.false_objects = found_used.iter().filter(|u| !**u).count();
+    s
+}
+
+/// Every photo's figures and the totals.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhotosReport {
+    pub photos: Vec<PhotoScore>,
+    pub objects: usize,
+    pub found: usize,
+    pub false_objects: usize,
+    pub nouns_right: usize,
+}
+
+impl PhotosReport {
+    pub fn found_rate(&self) -> f64 {
+        self.found as f64 / self.objects.max(1) as f64
+    }
+    pub fn noun_rate(&self) -> f64 {
+        self.nouns_right as f64 / self.found.max(1) as f64
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PhotosError {
+    #[error(transparent)]
+    Truth(#[from] TruthError),
+    #[error(transparent)]
+    Image(#[from] crate::image_file::ImageFileError),
+    #[error("`{file}`: {reason}")]
+    Perception { file: String, reason: String },
+}
+
+/// What finds an image's objects, as masks (or why it could not).
+pub type Find<'a> = dyn FnMut(&image::RgbImage) -> Result<Vec<dallebot_types::Mask>, String> + 'a;
+
+/// Scores a perception on every photo of the truth file at `truth_path`: `find` gives an
+/// image's object masks, `describer` names each.
+pub fn evaluate(
+    truth_path: &Path,
+    find: &mut Find,
+    describer: &dyn crate::describe::Describer,
+    progress: &mut dyn FnMut(usize),
+) -> Result<PhotosReport, PhotosError> {
+    let truth = read_truth(truth_path)?;
+    let dir = truth_path.parent().unwrap_or(Path::new("."));
+    let mut r = PhotosReport::default();
+    for (k, p) in truth.photos.iter().enumerate() {
+        let img = crate::image_file::read_colour(&dir.join(&p.file))?;
+        let fail = |reason: String| PhotosError::Perception {
+            file: p.file.clone(),
+            reason,
+        };
+        let masks = find(&img).map_err(fail)?;
+        let mut found = Vec::with_capacity(masks.len());
+        for m in &masks {
+            let noun = describer
+                .describe(&img, m)
+                .map_err(|e| fail(e.to_string()))?
+                .noun;
+            let (x0, y0, x1, y1) = m.bbox();
+            found.push(([x0 as f64, y0 as f64, x1 as f64, y1 as f64], noun));
+        }
+        let s = score(&p.file, &p.objects, &found);
+        r.objects += s.objects;
+        r.found += s.found;
+        r.false_objects += s.false_objects;
+        r.nouns_right += s.nouns_right;
+        r.photos.push(s);
+        progress(k + 1);
+    }
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(noun: &str, bbox: Box4) -> TruthObject {
+        TruthObject {
+            noun: noun.into(),
+            bbox,
+        }
+    }
+
+    #[test]
+    fn found_objects_match_one_to_one_and_the_rest_are_false() {
+        let truth = [
+            t("cup", [0.0, 0.0, 10.0, 10.0]),
+            t("spoon", [20.0, 0.0, 30.0, 10.0]),
+        ];
+        let found = vec![
+            ([1.0, 0.0, 10.0, 10.0], "cup".to_owned()),
+            // Also over the cup, but the cup is taken: a false object.
+            ([0.0, 0.0, 10.0, 9.0], "cup".to_owned()),
+            ([20.0, 0.0, 31.0, 10.0], "knife".to_owned()),
+            ([50.0, 50.0, 60.0, 60.0], "object".to_owned()),
+        ];
+        let s = score("a.png", &truth, &found);
+        assert_eq!(
+            (s.objects, s.found, s.false_objects, s.nouns_right),
+            (2, 2, 2, 1)
+        );
+        assert!((iou(&[0.0, 0.0, 2.0, 2.0], &[1.0, 0.0, 3.0, 2.0]) - 1.0 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_shipped_truth_reads_and_a_bad_box_is_named() {
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/photos/truth.json");
+        let t = read_truth(&shipped).unwrap();
+        assert_eq!(t.photos.iter().map(|p| p.objects.len()).sum::<usize>(), 46);
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("truth.json");
+        std::fs::write(
+            &bad,
+            r#"{"format": 1, "photos": [{"file": "a.png", "width": 10, "height": 10,
+                "objects": [{"noun": "cup", "box": [2, 2, 12, 5]}]}]}"#,
+        )
+        .unwrap();
+        let err = read_truth(&bad).unwrap_err().to_string();
+        assert!(
+            err.contains("`a.png`, object 0 (cup)") && err.contains("truth.json"),
+            "{err}"
+        );
+    }
+}
