@@ -268,21 +268,21 @@ impl Describer for Classical {
         // Embedding: class evidence (what the object is) then appearance (which one it is).
         let mut embedding: Vec<f32> = weights.iter().map(|w| 5.0 * w / total).collect();
         embedding.extend(z.iter().map(|x| x * 0.15));
-        let norm = embedding
-            .iter()
-            .map(|x| x * x)
-            .sum::<f32>()
-            .sqrt()
-            .max(1e-12);
-        for x in &mut embedding {
-            *x /= norm;
-        }
+        normalise(&mut embedding);
         Ok(Description {
             noun: class.noun().to_owned(),
             caption: format!("a {} on a table", class.noun()),
             confidence: wk / total,
             embedding,
         })
+    }
+}
+
+/// Scales `v` to unit length (a zero vector stays zero).
+pub fn normalise(v: &mut [f32]) {
+    let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+    for x in v {
+        *x /= norm;
     }
 }
 

@@ -81,13 +81,7 @@ impl MobileNet {
         self.model.run(&self.input, &[1, 3, side, side], |out| {
             // The manifest's outputs: logits, features, embedding.
             let mut embedding = out[2].1.to_vec();
-            let norm = embedding
-                .iter()
-                .map(|x| x * x)
-                .sum::<f32>()
-                .sqrt()
-                .max(1e-12);
-            embedding.iter_mut().for_each(|x| *x /= norm);
+            crate::describe::normalise(&mut embedding);
             Analysis {
                 embedding,
                 logits: out[0].1.to_vec(),
