@@ -8,7 +8,7 @@
 //! strides, from the cell centre at (i + 0.5) * stride.
 
 use crate::models::Models;
-use crate::onnx::{Model, OnnxError, Threads};
+use crate::onnx::{Model, OnnxError, Threads, planar_input};
 use image::RgbImage;
 
 /// The model's name in the manifest.
@@ -160,12 +160,24 @@ pub struct Level<'a> {
     pub distributions: &'a [f32],
 }
 
-/// Every cell whose best class scores at least `min_score`, as a box on the model's input.
-pub fn decode(levels: &[Level], min_score: f32) -> Vec<Detection> {
+/// Every cell whose best class scores at least `min_score`, as a box on the model's input;
+/// or why the head's outputs do not have a grid's sizes.
+pub fn decode(levels: &[Level], min_score: f32) -> Result<Vec<Detection>, String> {
     let classes = COCO.len();
     let mut out = Vec::new();
     for level in levels {
         let grid = (SIDE / level.stride) as usize;
+        let cells = grid * grid;
+        if level.scores.len() != cells * classes || level.distributions.len() != cells * 4 * BINS {
+            return Err(format!(
+                "stride {}: {} scores and {} distribution values, expected {} and {}",
+                level.stride,
+                level.scores.len(),
+                level.distributions.len(),
+                cells * classes,
+                cells * 4 * BINS
+            ));
+        }
         let s = level.stride as f32;
         for (cell, scores) in level.scores.chunks_exact(classes).enumerate() {
             let (class, &score) = scores
@@ -192,7 +204,7 @@ pub fn decode(levels: &[Level], min_score: f32) -> Vec<Detection> {
             });
         }
     }
-    out
+    Ok(out)
 }
 
 /// The mean bin of a softmax over `logits`.
@@ -222,15 +234,7 @@ pub fn nms(mut dets: Vec<Detection>, iou: f32) -> Vec<Detection> {
 
 /// The image as the model's input: resized to 416 x 416 (bilinear), BGR, normalised, planar.
 pub fn preprocess(img: &RgbImage, out: &mut Vec<f32>) {
-    let small = image::imageops::resize(img, SIDE, SIDE, image::imageops::FilterType::Triangle);
-    let plane = (SIDE * SIDE) as usize;
-    out.clear();
-    out.resize(3 * plane, 0.0);
-    for (i, p) in small.pixels().enumerate() {
-        for (c, &rgb_channel) in [2usize, 1, 0].iter().enumerate() {
-            out[c * plane + i] = (p.0[rgb_channel] as f32 - MEAN_BGR[c]) / STD_BGR[c];
-        }
-    }
+    planar_input(img, SIDE, [2, 1, 0], 1.0, MEAN_BGR, STD_BGR, out);
 }
 
 /// NanoDet-m loaded once, with its input buffer reused between images.
@@ -241,8 +245,18 @@ pub struct NanoDet {
 
 impl NanoDet {
     pub fn load(models: &Models, threads: Threads) -> Result<NanoDet, OnnxError> {
+        let model = Model::load(models, MODEL, threads)?;
+        // `detect` reads three score grids, then three distribution grids.
+        let outputs = model.entry.outputs.len();
+        if outputs != 2 * STRIDES.len() {
+            return Err(OnnxError::Contract {
+                name: model.entry.name.clone(),
+                path: model.path.clone(),
+                what: format!("the manifest gives {outputs} outputs; NanoDet's head has 6"),
+            });
+        }
         Ok(NanoDet {
-            model: Model::load(models, MODEL, threads)?,
+            model,
             input: Vec::new(),
         })
     }
@@ -269,6 +283,10 @@ impl NanoDet {
                     })
                     .collect();
                 decode(&levels, p.min_score)
+            })?
+            .map_err(|reason| OnnxError::Run {
+                name: MODEL.to_owned(),
+                reason,
             })?;
         let (sx, sy) = (
             img.width() as f32 / SIDE as f32,
@@ -318,7 +336,7 @@ mod tests {
             scores: &scores,
             distributions: &dists,
         };
-        let d = decode(&[level], 0.15);
+        let d = decode(&[level], 0.15).unwrap();
         assert_eq!(d.len(), 1);
         let d = d[0];
         assert_eq!((d.class, d.score), (41, 0.9));
@@ -326,6 +344,17 @@ mod tests {
         for (got, want) in [(d.x0, 48.0), (d.y0, -16.0), (d.x1, 176.0), (d.y1, 48.0)] {
             assert!((got - want).abs() < 1e-3, "{got} vs {want}");
         }
+        // Outputs of the wrong size are an error, not a panic.
+        let short = Level {
+            stride: 32,
+            scores: &scores[..80],
+            distributions: &dists,
+        };
+        assert!(
+            decode(&[short], 0.15)
+                .unwrap_err()
+                .contains("stride 32: 80 scores")
+        );
         // A uniform distribution's mean is the middle bin.
         assert!((expected_bin(&[0.0; BINS]) - 5.0).abs() < 1e-6);
     }

@@ -4,7 +4,7 @@
 //! itself (for the semantic loss that tells a symmetric object's two ends apart).
 
 use crate::models::{Models, ModelsError};
-use crate::onnx::{Model, OnnxError, Threads};
+use crate::onnx::{Model, OnnxError, Threads, planar_input};
 use image::RgbImage;
 
 /// The model's name in the manifest, and its class names'.
@@ -14,8 +14,6 @@ pub const CLASS_NAMES: &str = "imagenet-classes";
 pub const SIDE: u32 = 224;
 const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 const STD: [f32; 3] = [0.229, 0.224, 0.225];
-/// Embedding and feature-map channels.
-pub const CHANNELS: usize = 1280;
 pub const CLASSES: usize = 1000;
 
 /// One crop analysed.
@@ -24,7 +22,7 @@ pub struct Analysis {
     /// Unit length.
     pub embedding: Vec<f32>,
     pub logits: Vec<f32>,
-    /// CHANNELS x grid x grid, channel-major (7 x 7 for a 224 px input).
+    /// 1280 channels x grid x grid, channel-major (7 x 7 for a 224 px input).
     pub features: Vec<f32>,
     pub grid: usize,
 }
@@ -32,15 +30,7 @@ pub struct Analysis {
 /// The crop as the model's input: resized to 224 x 224 (bilinear), RGB scaled to [0, 1] and
 /// normalised by ImageNet's statistics, planar.
 pub fn preprocess(crop: &RgbImage, out: &mut Vec<f32>) {
-    let small = image::imageops::resize(crop, SIDE, SIDE, image::imageops::FilterType::Triangle);
-    let plane = (SIDE * SIDE) as usize;
-    out.clear();
-    out.resize(3 * plane, 0.0);
-    for (i, p) in small.pixels().enumerate() {
-        for c in 0..3 {
-            out[c * plane + i] = (p.0[c] as f32 / 255.0 - MEAN[c]) / STD[c];
-        }
-    }
+    planar_input(crop, SIDE, [0, 1, 2], 1.0 / 255.0, MEAN, STD, out);
 }
 
 /// MobileNetV2 loaded once, with its class names and a reused input buffer.
@@ -67,8 +57,25 @@ impl MobileNet {
                 what: format!("{} class names, the model has {CLASSES}", class_names.len()),
             });
         }
+        let model = Model::load(models, MODEL, threads)?;
+        // `analyse` reads the outputs in this order.
+        let outputs: Vec<&str> = model
+            .entry
+            .outputs
+            .iter()
+            .map(|p| p.name.as_str())
+            .collect();
+        if outputs != ["logits", "features", "embedding"] {
+            return Err(OnnxError::Contract {
+                name: model.entry.name.clone(),
+                path: model.path.clone(),
+                what: format!(
+                    "the manifest's outputs are {outputs:?}; MobileNetV2's are logits, features, embedding"
+                ),
+            });
+        }
         Ok(MobileNet {
-            model: Model::load(models, MODEL, threads)?,
+            model,
             class_names,
             input: Vec::new(),
         })

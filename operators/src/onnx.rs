@@ -55,15 +55,22 @@ pub fn runtime_library() -> (PathBuf, &'static str) {
     (path, "where tools/setup installs it")
 }
 
+/// Why the runtime could not be loaded, kept for every later caller of [`environment`].
+#[derive(Clone, Debug)]
+enum NoEnvironment {
+    Missing { path: PathBuf, how: &'static str },
+    Bad { path: PathBuf, reason: String },
+}
+
 /// The process's ONNX Runtime environment, made on first use.
 fn environment() -> Result<&'static ort::environment::Environment, OnnxError> {
-    static ENV: OnceLock<Result<ort::environment::Environment, OnnxError>> = OnceLock::new();
+    static ENV: OnceLock<Result<ort::environment::Environment, NoEnvironment>> = OnceLock::new();
     let made = ENV.get_or_init(|| {
         let (path, how) = runtime_library();
         if !path.is_file() {
-            return Err(OnnxError::NoRuntime { path, how });
+            return Err(NoEnvironment::Missing { path, how });
         }
-        let bad = |reason: String| OnnxError::BadRuntime {
+        let bad = |reason: String| NoEnvironment::Bad {
             path: path.clone(),
             reason,
         };
@@ -74,18 +81,10 @@ fn environment() -> Result<&'static ort::environment::Environment, OnnxError> {
             .build()
             .map_err(|e| bad(e.to_string()))
     });
-    match made {
-        Ok(env) => Ok(env),
-        // The error is kept for every later caller; they get it again, reworded the same.
-        Err(OnnxError::NoRuntime { path, how }) => Err(OnnxError::NoRuntime {
-            path: path.clone(),
-            how,
-        }),
-        Err(e) => Err(OnnxError::BadRuntime {
-            path: runtime_library().0,
-            reason: e.to_string(),
-        }),
-    }
+    made.as_ref().map_err(|e| match e.clone() {
+        NoEnvironment::Missing { path, how } => OnnxError::NoRuntime { path, how },
+        NoEnvironment::Bad { path, reason } => OnnxError::BadRuntime { path, reason },
+    })
 }
 
 /// How a session uses the CPU (by default: a thread per core, no spinning).
@@ -150,6 +149,13 @@ impl Model {
             .iter()
             .map(|o| (o.name().to_owned(), o.dtype().clone()))
             .collect();
+        // `run` feeds one input tensor.
+        if entry.inputs.len() != 1 {
+            return Err(contract(format!(
+                "the manifest gives {} inputs; dallebot's models take exactly one",
+                entry.inputs.len()
+            )));
+        }
         check_ports("input", &entry.inputs, &inputs).map_err(contract)?;
         check_ports("output", &entry.outputs, &outputs).map_err(contract)?;
         Ok(Model {
@@ -197,6 +203,28 @@ impl Model {
             taken.push((s.to_vec(), data));
         }
         Ok(take(&taken))
+    }
+}
+
+/// An image as a model's planar input: resized to `side` x `side` (bilinear), channel `c` of
+/// the input taken from RGB channel `order[c]` as `(value * scale - mean[c]) / std[c]`.
+pub fn planar_input(
+    img: &image::RgbImage,
+    side: u32,
+    order: [usize; 3],
+    scale: f32,
+    mean: [f32; 3],
+    std: [f32; 3],
+    out: &mut Vec<f32>,
+) {
+    let small = image::imageops::resize(img, side, side, image::imageops::FilterType::Triangle);
+    let plane = (side * side) as usize;
+    out.clear();
+    out.resize(3 * plane, 0.0);
+    for (i, p) in small.pixels().enumerate() {
+        for c in 0..3 {
+            out[c * plane + i] = (p.0[order[c]] as f32 * scale - mean[c]) / std[c];
+        }
     }
 }
 

@@ -236,19 +236,6 @@ pub const COCO_NOUNS: &[(&str, &str)] = &[
     ("tie", "tie"),
 ];
 
-/// Every noun the learned describer can give, sorted, without repeats.
-pub fn nouns() -> Vec<&'static str> {
-    let mut all: Vec<&str> = IMAGENET
-        .iter()
-        .chain(COCO_NOUNS)
-        .map(|(_, n)| *n)
-        .chain([UNKNOWN])
-        .collect();
-    all.sort_unstable();
-    all.dedup();
-    all
-}
-
 /// What the models said about one object.
 pub struct Evidence<'a> {
     /// MobileNetV2's logits and the ImageNet class names in their order.
@@ -413,7 +400,9 @@ mod tests {
         for (c, _) in COCO_NOUNS {
             assert!(COCO.contains(c), "no COCO class `{c}`");
         }
-        let all = nouns();
+        let mut all: Vec<&str> = IMAGENET.iter().chain(COCO_NOUNS).map(|(_, n)| *n).collect();
+        all.sort_unstable();
+        all.dedup();
         assert!(all.len() > 140, "{}", all.len());
         assert!(
             all.iter()

@@ -165,8 +165,6 @@ impl Operator for SelectNode {
             .filter(|o| !o.movable)
             .map(|o| &o.mask)
             .collect();
-        // Compared by cosine, the two sides' embeddings must come from one describer.
-        let probe = d.objects.first().map(|o| o.embedding.len());
         let generated = select::candidates_objects(
             self.describer.as_ref(),
             &images,
@@ -175,15 +173,16 @@ impl Operator for SelectNode {
             &d.stationary,
         )
         .map_err(failed)?;
-        if let Some(mismatch) = generated
-            .iter()
-            .flatten()
-            .map(|g| g.embedding.len())
-            .find(|&n| Some(n) != probe && probe.is_some())
+        // Compared by cosine, the two sides' embeddings must come from one describer.
+        let lengths = |objects: &[select::Seen]| objects.first().map(|o| o.embedding.len());
+        if let Some(real) = lengths(&d.objects)
+            && let Some(generated) = generated
+                .iter()
+                .find_map(|g| lengths(g))
+                .filter(|&n| n != real)
         {
             return Err(failed(format!(
-                "the real objects' embeddings have {} values and the candidates' {mismatch}: give `describe.backend` and `select.embedder` the same backend",
-                probe.unwrap_or(0)
+                "the real objects' embeddings have {real} values and the candidates' {generated}: give `describe.backend` and `select.embedder` the same backend"
             )));
         }
         let s = select::select(&d.objects, &generated, d.width, d.height);
