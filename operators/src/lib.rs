@@ -11,6 +11,7 @@
 // Pixel and channel loops index several parallel buffers at once; indices read clearer.
 #![allow(clippy::needless_range_loop)]
 
+pub mod boxmask;
 pub mod describe;
 pub mod detect;
 pub mod distance;
@@ -31,5 +32,6 @@ pub mod project;
 pub mod prompt;
 pub mod report;
 pub mod segment;
+pub mod segmenter;
 pub mod select;
 pub mod vocabulary;

@@ -158,6 +158,16 @@ pub enum PhotosError {
     Image(#[from] crate::image_file::ImageFileError),
     #[error("`{file}`: {reason}")]
     Perception { file: String, reason: String },
+    #[error(
+        "`{file}` reads as {} x {} (with its EXIF orientation applied), but its ground truth \
+         was drawn on a {} x {} image: redraw the boxes on the photo as it is shown",
+        image.0, image.1, truth.0, truth.1
+    )]
+    Size {
+        file: String,
+        truth: (u32, u32),
+        image: (u32, u32),
+    },
 }
 
 /// What finds an image's objects, as masks (or why it could not).
@@ -180,6 +190,13 @@ pub fn evaluate(
             file: p.file.clone(),
             reason,
         };
+        if img.dimensions() != (p.width, p.height) {
+            return Err(PhotosError::Size {
+                file: p.file.clone(),
+                truth: (p.width, p.height),
+                image: img.dimensions(),
+            });
+        }
         let masks = find(&img).map_err(fail)?;
         let mut found = Vec::with_capacity(masks.len());
         for m in &masks {

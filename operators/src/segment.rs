@@ -54,8 +54,12 @@ impl Default for Params {
 pub struct Segment {
     pub mask: Mask,
     pub area: u64,
-    /// In [0, 1]: how clearly the object stands out from the table.
+    /// In [0, 1]: how clearly the object stands out from the table (or the detector's
+    /// score).
     pub confidence: f32,
+    /// The detector's class for it and that class's score, when a detector proposed it.
+    #[serde(default)]
+    pub hint: Option<(String, f32)>,
 }
 
 /// The objects of an image, largest first, and the table region (the image without any
@@ -248,16 +252,25 @@ fn components(bits: &[bool], w: u32, h: u32, conn: Connectivity) -> (Vec<u32>, V
     (raw, sizes)
 }
 
+/// Each pixel's departure from the table model fitted to the whole image, in noise units,
+/// row-major.
+pub fn departures(img: &RgbImage) -> Vec<f32> {
+    scores(img, &fit_table(img))
+}
+
 /// Segments a top-down table image.
 pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
+    segment_departures(img, &departures(img), p)
+}
+
+/// [`segment`] with the departures already computed.
+pub fn segment_departures(img: &RgbImage, z: &[f32], p: &Params) -> Segmentation {
     let (w, h) = img.dimensions();
-    let model = fit_table(img);
-    let z = scores(img, &model);
-    let mut fg = hysteresis(&z, w, h, p);
+    let mut fg = hysteresis(z, w, h, p);
     let table = remove_floor(&mut fg, w, h);
-    fill_holes(&mut fg, &table, &z, w, h, p);
+    fill_holes(&mut fg, &table, z, w, h, p);
     refine_boundary(img, &mut fg, &table, w, h);
-    let objects = objects(&fg, &z, w, h, p);
+    let objects = objects(&fg, z, w, h, p);
     let table = Mask::from_fn(w, h, |u, v| table[(v * w + u) as usize]).unwrap_or(Mask {
         x: 0,
         y: 0,
@@ -419,6 +432,7 @@ fn objects(fg: &[bool], z: &[f32], w: u32, h: u32, p: &Params) -> Vec<Segment> {
                 .sum::<f32>()
                 / area as f32;
             objects.push(Segment {
+                hint: None,
                 confidence: mean_z / (mean_z + p.seed_z),
                 area,
                 mask: part,
