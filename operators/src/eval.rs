@@ -8,6 +8,7 @@ use crate::imagine::{Imaginer, Procedural, Request};
 use crate::pose;
 use crate::prompt::{MaskParams, Region, inpaint_mask};
 use crate::segment::{self, Segmentation};
+use crate::segmenter::{self, SegmentError, Segmenter};
 use crate::select::{self, Seen};
 use dallebot_scene::instance::{Instance, Style};
 use dallebot_scene::synth::{self, Options};
@@ -74,14 +75,15 @@ pub fn match_truth(truth: &[Option<Mask>], seg: &Segmentation) -> Vec<Option<(us
 /// Segments the scenes of `seeds` and scores them against the truth.
 pub fn evaluate_segmentation(
     seeds: impl IntoIterator<Item = u64>,
+    segmenter: &dyn Segmenter,
     progress: &mut dyn FnMut(usize),
-) -> SegmentationReport {
+) -> Result<SegmentationReport, SegmentError> {
     let mut r = SegmentationReport::default();
     let mut iou_sum = 0.0;
     for seed in seeds {
         let scene = synth::random_scene(seed, &Options::default());
         let view = dallebot_scene::render(&scene);
-        let seg = segment::segment(&view.rgb, &segment::Params::default());
+        let seg = segmenter.segment(&view.rgb)?;
         let truth = truth_masks(&view);
         let matches = match_truth(&truth, &seg);
         for (k, m) in matches.iter().enumerate() {
@@ -106,7 +108,7 @@ pub fn evaluate_segmentation(
         progress(r.scenes);
     }
     r.mean_iou = iou_sum / r.objects.max(1) as f64;
-    r
+    Ok(r)
 }
 
 /// Selection figures.
@@ -197,9 +199,13 @@ pub fn run_selection(
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
-    let generated = select::candidates_objects(&Classical, &images, &view.rgb, &kept, &stays)
-        .expect("the classical describer does not fail");
-    let selection = select::select(&real, &generated, w, h);
+    let perception = select::Perception {
+        segmenter: &segmenter::Classical(segment::Params::default()),
+        describer: &Classical,
+    };
+    let generated = select::candidates_objects(perception, &images, &view.rgb, &kept, &stays)
+        .expect("the classical segmenter and describer do not fail");
+    let selection = select::select(&real, &generated);
     (real, generated, candidates, selection)
 }
 

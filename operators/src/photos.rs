@@ -170,14 +170,11 @@ pub enum PhotosError {
     },
 }
 
-/// What finds an image's objects, as masks (or why it could not).
-pub type Find<'a> = dyn FnMut(&image::RgbImage) -> Result<Vec<dallebot_types::Mask>, String> + 'a;
-
-/// Scores a perception on every photo of the truth file at `truth_path`: `find` gives an
-/// image's object masks, `describer` names each.
+/// Scores a perception on every photo of the truth file at `truth_path`: `segmenter` finds
+/// an image's objects, `describer` names each.
 pub fn evaluate(
     truth_path: &Path,
-    find: &mut Find,
+    segmenter: &dyn crate::segmenter::Segmenter,
     describer: &dyn crate::describe::Describer,
     progress: &mut dyn FnMut(usize),
 ) -> Result<PhotosReport, PhotosError> {
@@ -197,9 +194,9 @@ pub fn evaluate(
                 image: img.dimensions(),
             });
         }
-        let masks = find(&img).map_err(fail)?;
-        let mut found = Vec::with_capacity(masks.len());
-        for m in &masks {
+        let seg = segmenter.segment(&img).map_err(|e| fail(e.to_string()))?;
+        let mut found = Vec::with_capacity(seg.objects.len());
+        for m in seg.objects.iter().map(|o| &o.mask) {
             let noun = describer
                 .describe(&img, m)
                 .map_err(|e| fail(e.to_string()))?

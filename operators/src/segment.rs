@@ -596,7 +596,7 @@ pub fn split_kept(
     image: &RgbImage,
     initial: &RgbImage,
     kept: &[&Mask],
-    p: &Params,
+    min_area: u32,
 ) -> Vec<Mask> {
     let (w, h) = (seg.width, seg.height);
     let mut out = Vec::new();
@@ -624,7 +624,7 @@ pub fn split_kept(
             .collect();
         let (labels, sizes) = components(&changed, w, h, Connectivity::Eight);
         for (l, &size) in sizes.iter().enumerate().skip(1) {
-            if size >= p.min_area as u64
+            if size >= min_area as u64
                 && let Some(m) =
                     Mask::from_fn(w, h, |u, v| labels[(v * w + u) as usize] as usize == l)
             {

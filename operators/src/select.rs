@@ -5,6 +5,7 @@
 
 use crate::describe::{DescribeError, Describer, cosine};
 use crate::segment;
+use crate::segmenter::{SegmentError, Segmenter};
 use dallebot_types::Mask;
 use image::RgbImage;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
@@ -87,18 +88,61 @@ pub fn hungarian(similarity: &[Vec<f32>]) -> Vec<Option<usize>> {
     }
 }
 
-/// Whether two masks overlap or touch (within `gap` pixels).
-fn touching(a: &Mask, b: &Mask, gap: u32, w: u32, h: u32) -> bool {
-    let (ax0, ay0, ax1, ay1) = (a.x, a.y, a.x + a.width, a.y + a.height);
-    let (bx0, by0, bx1, by1) = (b.x, b.y, b.x + b.width, b.y + b.height);
-    if ax1 + gap < bx0 || bx1 + gap < ax0 || ay1 + gap < by0 || by1 + gap < ay0 {
+/// Share of the smaller object that may lie inside the other's convex hull before the two
+/// count as overlapping: contact along a rim, or an apple in a banana's curve, stays below.
+pub const OCCLUSION: f64 = 0.1;
+
+/// Whether two instances overlap: they share pixels, or one lies in a bite out of the other's
+/// outline (what an occluding object leaves), measured against the convex hulls. Objects that
+/// only touch (fruit heaped together, a knife against a plate) do not overlap.
+pub fn overlapping(a: &Mask, b: &Mask) -> bool {
+    let (ax0, ay0, ax1, ay1) = a.bbox();
+    let (bx0, by0, bx1, by1) = b.bbox();
+    if ax1 <= bx0 || bx1 <= ax0 || ay1 <= by0 || by1 <= ay0 {
         return false;
     }
-    a.dilate(gap, w, h).overlap(b) > 0
+    if a.overlap(b) > 0 {
+        return true;
+    }
+    let inside = |m: &Mask, hull: &[(f64, f64)]| m.pixels().filter(|&p| in_hull(hull, p)).count();
+    let intruding = inside(a, &hull(b)) + inside(b, &hull(a));
+    intruding as f64 > OCCLUSION * a.area().min(b.area()) as f64
+}
+
+/// The convex hull of a mask's pixel corners, counter-clockwise in image coordinates.
+fn hull(m: &Mask) -> Vec<(f64, f64)> {
+    use imageproc::point::Point;
+    let corners: Vec<Point<i64>> = m
+        .boundary()
+        .into_iter()
+        .flat_map(|(u, v)| {
+            let (u, v) = (u as i64, v as i64);
+            [(u, v), (u + 1, v), (u, v + 1), (u + 1, v + 1)].map(|(x, y)| Point::new(x, y))
+        })
+        .collect();
+    imageproc::geometry::convex_hull(corners)
+        .into_iter()
+        .map(|p| (p.x as f64, p.y as f64))
+        .collect()
+}
+
+/// Whether the centre of pixel `p` lies strictly inside the convex polygon `hull`.
+fn in_hull(hull: &[(f64, f64)], p: (u32, u32)) -> bool {
+    let (x, y) = (p.0 as f64 + 0.5, p.1 as f64 + 0.5);
+    let n = hull.len();
+    if n < 3 {
+        return false;
+    }
+    let side = |k: usize| {
+        let (a, b) = (hull[k], hull[(k + 1) % n]);
+        (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0)
+    };
+    let first = side(0);
+    (0..n).all(|k| side(k) * first > 0.0)
 }
 
 /// Judges every candidate against the real objects and chooses the best.
-pub fn select(real: &[Seen], candidates: &[Vec<Seen>], width: u32, height: u32) -> Selection {
+pub fn select(real: &[Seen], candidates: &[Vec<Seen>]) -> Selection {
     let mut verdicts = Vec::new();
     for (c, generated) in candidates.iter().enumerate() {
         let similarity: Vec<Vec<f32>> = real
@@ -121,7 +165,7 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], width: u32, height: u32) 
                 for b in a + 1..generated.len() {
                     if generated[a].movable
                         && generated[b].movable
-                        && touching(&generated[a].mask, &generated[b].mask, 1, width, height)
+                        && overlapping(&generated[a].mask, &generated[b].mask)
                     {
                         rejected = Some(Rejection::Overlap { a, b });
                         break 'pairs;
@@ -188,35 +232,56 @@ pub fn seen_objects(
         .collect()
 }
 
+/// Why a candidate's objects could not be seen.
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    #[error(transparent)]
+    Segment(#[from] SegmentError),
+    #[error(transparent)]
+    Describe(#[from] DescribeError),
+}
+
+/// The perception of the real scene, applied alike to every generated candidate.
+#[derive(Clone, Copy)]
+pub struct Perception<'a> {
+    pub segmenter: &'a dyn Segmenter,
+    pub describer: &'a dyn Describer,
+}
+
 /// The objects of a generated candidate: segmented, the kept stationary objects taken apart
-/// from what was placed on them, and described by the real objects' describer.
+/// from what was placed on them, and described, as the real objects were.
 pub fn candidate_objects(
-    describer: &dyn Describer,
+    perception: Perception,
     image: &RgbImage,
     initial: &RgbImage,
     kept: &[&Mask],
     stationary: &[String],
-) -> Result<Vec<Seen>, DescribeError> {
-    let p = segment::Params::default();
-    let seg = segment::segment(image, &p);
-    let masks = segment::split_kept(&seg, image, initial, kept, &p);
-    seen_objects(describer, image, &masks, stationary)
+) -> Result<Vec<Seen>, PerceptionError> {
+    let seg = perception.segmenter.segment(image)?;
+    let min_area = segment::Params::default().min_area;
+    let masks = segment::split_kept(&seg, image, initial, kept, min_area);
+    Ok(seen_objects(
+        perception.describer,
+        image,
+        &masks,
+        stationary,
+    )?)
 }
 
 /// [`candidate_objects`] of every candidate, in candidate order, each on a thread of its
 /// own (the results do not depend on it).
 pub fn candidates_objects(
-    describer: &dyn Describer,
+    perception: Perception,
     images: &[RgbImage],
     initial: &RgbImage,
     kept: &[&Mask],
     stationary: &[String],
-) -> Result<Vec<Vec<Seen>>, DescribeError> {
+) -> Result<Vec<Vec<Seen>>, PerceptionError> {
     std::thread::scope(|s| {
         let running: Vec<_> = images
             .iter()
             .map(|img| {
-                s.spawn(move || candidate_objects(describer, img, initial, kept, stationary))
+                s.spawn(move || candidate_objects(perception, img, initial, kept, stationary))
             })
             .collect();
         running
@@ -258,7 +323,7 @@ mod tests {
         let missing = vec![seen(60, [0.0, 1.0])];
         let overlapping = vec![seen(60, [0.0, 1.0]), seen(65, [1.0, 0.0])];
         let worse = vec![seen(60, [1.0, 1.0]), seen(20, [1.0, 0.9])];
-        let s = select(&real, &[missing, overlapping, worse, good], 100, 100);
+        let s = select(&real, &[missing, overlapping, worse, good]);
         assert_eq!(
             s.verdicts[0].rejected,
             Some(Rejection::WrongCount {
@@ -275,14 +340,52 @@ mod tests {
         assert!(s.verdicts[3].score > s.verdicts[2].score);
     }
 
+    fn disc(cx: f64, cy: f64, r: f64, except: Option<(f64, f64, f64)>) -> Mask {
+        Mask::from_fn(200, 120, |u, v| {
+            let (x, y) = (u as f64 + 0.5, v as f64 + 0.5);
+            let bitten = except.is_some_and(|(ex, ey, er)| (x - ex).hypot(y - ey) < er);
+            (x - cx).hypot(y - cy) < r && !bitten
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn touching_is_not_overlapping_but_occluding_is() {
+        // Two apples heaped together: their masks touch along a column of pixels.
+        let a = disc(50.0, 60.0, 30.0, None);
+        let b = disc(110.0, 60.0, 30.5, Some((50.0, 60.0, 30.0)));
+        assert!(a.dilate(1, 200, 120).overlap(&b) > 0, "they touch");
+        assert!(!overlapping(&a, &b));
+        // A knife lying against a plate's rim.
+        let plate = disc(60.0, 60.0, 40.0, None);
+        let knife = Mask::from_box(100, 30, 8, 60, |_, _| true);
+        assert!(!overlapping(&plate, &knife));
+        // A mug standing on the plate hides a bite of it.
+        let mug = disc(90.0, 60.0, 20.0, None);
+        let under = disc(60.0, 60.0, 40.0, Some((90.0, 60.0, 20.0)));
+        assert!(overlapping(&under, &mug) && overlapping(&mug, &under));
+        // Shared pixels always overlap.
+        assert!(overlapping(&a, &disc(70.0, 60.0, 20.0, None)));
+    }
+
+    #[test]
+    fn touching_twins_pass_selection() {
+        let real = vec![seen(0, [1.0, 0.0]), seen(40, [0.0, 1.0])];
+        let mut left = seen(20, [1.0, 0.1]);
+        let mut right = seen(30, [0.1, 1.0]);
+        left.mask = disc(50.0, 60.0, 30.0, None);
+        right.mask = disc(110.0, 60.0, 30.5, Some((50.0, 60.0, 30.0)));
+        let s = select(&real, &[vec![left, right]]);
+        assert_eq!(s.verdicts[0].rejected, None);
+        assert_eq!(s.chosen, Some(0));
+    }
+
     #[test]
     fn nothing_is_chosen_when_every_candidate_fails() {
         let real = vec![seen(0, [1.0, 0.0])];
         let s = select(
             &real,
             &[vec![], vec![seen(0, [1.0, 0.0]), seen(50, [1.0, 0.0])]],
-            100,
-            100,
         );
         assert_eq!(s.chosen, None);
         assert!(s.verdicts.iter().all(|v| v.rejected.is_some()));

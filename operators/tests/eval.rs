@@ -5,7 +5,8 @@ use dallebot_operators::eval;
 
 #[test]
 fn segmentation_finds_the_objects_of_a_hundred_unseen_scenes() {
-    let r = eval::evaluate_segmentation(1000..1100, &mut |_| {});
+    let classical = dallebot_operators::segmenter::Classical(Default::default());
+    let r = eval::evaluate_segmentation(1000..1100, &classical, &mut |_| {}).unwrap();
     assert_eq!(r.scenes, 100);
     assert!(r.found_rate() >= 0.98, "{r:?}");
     assert!(r.false_scene_rate() <= 0.02, "{r:?}");

@@ -52,9 +52,10 @@ pub struct EvalArgs {
     /// photos: the ground-truth file of the photographs.
     #[arg(long, default_value = "tests/photos/truth.json", value_name = "FILE")]
     truth: PathBuf,
-    /// photos: what finds the objects: the classical segmenter, or the detector's boxes.
-    #[arg(long, value_enum, default_value = "classical")]
-    segment: Finder,
+    /// segmentation, photos: what finds the objects: `classical`, `onnx` (the detector's boxes, masks from
+    /// them) or `fused` (both).
+    #[arg(long, default_value = "classical")]
+    segment: String,
     /// photos: what names them: `classical` or `onnx`.
     #[arg(long, default_value = "classical")]
     describe: String,
@@ -69,18 +70,16 @@ enum EvalWhat {
     Photos,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum Finder {
-    Classical,
-    Detector,
-}
-
 pub fn eval(args: EvalArgs) -> Result<()> {
     if let EvalWhat::Photos = args.what {
         return eval_photos(&args);
     }
     let EvalArgs {
-        what, seeds, json, ..
+        what,
+        seeds,
+        json,
+        segment,
+        ..
     } = args;
     use dallebot_operators::eval;
     let range = seeds
@@ -97,7 +96,10 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     };
     let report = match what {
         EvalWhat::Segmentation => {
-            serde_json::to_value(eval::evaluate_segmentation(range, &mut progress))?
+            let segmenter = dallebot_operators::nodes::segmenter_for(&segment, "")
+                .map_err(|e| anyhow::anyhow!("--segment: {e}"))?;
+            let r = eval::evaluate_segmentation(range, segmenter.as_ref(), &mut progress)?;
+            serde_json::to_value(r)?
         }
         EvalWhat::Selection => {
             serde_json::to_value(eval::evaluate_selection(range, &mut progress))?
@@ -118,42 +120,23 @@ pub fn eval(args: EvalArgs) -> Result<()> {
 
 /// `dallebot eval photos`: found objects, false objects and nouns per photo and in all.
 fn eval_photos(args: &EvalArgs) -> Result<()> {
-    use dallebot_operators::detect::{DetectParams, NanoDet};
-    use dallebot_operators::models::{Models, default_dir};
-    use dallebot_operators::{photos, segment};
-    use dallebot_types::Mask;
+    use dallebot_operators::photos;
     let describer = dallebot_operators::nodes::describer_for(&args.describe, "")
         .map_err(|e| anyhow::anyhow!("--describe: {e}"))?;
-    let mut find: Box<photos::Find> = match args.segment {
-        Finder::Classical => Box::new(|img: &image::RgbImage| {
-            let seg = segment::segment(img, &segment::Params::default());
-            Ok(seg.objects.into_iter().map(|o| o.mask).collect())
-        }),
-        Finder::Detector => {
-            let models = Models::open(&default_dir())?;
-            let mut det = NanoDet::load(&models, Default::default())?;
-            Box::new(move |img: &image::RgbImage| {
-                let found = det
-                    .detect(img, &DetectParams::default())
-                    .map_err(|e| e.to_string())?;
-                Ok(found
-                    .iter()
-                    .map(|d| {
-                        let (x0, y0) = (d.x0.floor() as u32, d.y0.floor() as u32);
-                        let (x1, y1) = (d.x1.ceil() as u32, d.y1.ceil() as u32);
-                        Mask::from_box(x0, y0, (x1 - x0).max(1), (y1 - y0).max(1), |_, _| true)
-                    })
-                    .collect())
-            })
-        }
-    };
+    let segmenter = dallebot_operators::nodes::segmenter_for(&args.segment, "")
+        .map_err(|e| anyhow::anyhow!("--segment: {e}"))?;
     let show = std::io::stderr().is_terminal();
     let mut progress = |done: usize| {
         if show {
             eprint!("\r{done} photos");
         }
     };
-    let r = photos::evaluate(&args.truth, &mut find, describer.as_ref(), &mut progress)?;
+    let r = photos::evaluate(
+        &args.truth,
+        segmenter.as_ref(),
+        describer.as_ref(),
+        &mut progress,
+    )?;
     if show {
         eprintln!();
     }

@@ -1,11 +1,12 @@
 //! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
 
-use super::{describer, failed, list, param, param_err, param_from, read_rgb};
+use super::{describer, failed, list, param, param_err, param_from, read_rgb, segmenter};
 use crate::describe::Describer;
 use crate::imagine::{Candidate, Imaginer, Procedural, Request};
 use crate::messages::{
     CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
 };
+use crate::segmenter::Segmenter;
 use crate::select;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
@@ -145,6 +146,7 @@ fn procedural(
 struct SelectNode {
     attempts: u32,
     history: Vec<String>,
+    segmenter: Arc<dyn Segmenter>,
     describer: Arc<dyn Describer>,
 }
 
@@ -165,14 +167,13 @@ impl Operator for SelectNode {
             .filter(|o| !o.movable)
             .map(|o| &o.mask)
             .collect();
-        let generated = select::candidates_objects(
-            self.describer.as_ref(),
-            &images,
-            &initial,
-            &kept,
-            &d.stationary,
-        )
-        .map_err(failed)?;
+        let perception = select::Perception {
+            segmenter: self.segmenter.as_ref(),
+            describer: self.describer.as_ref(),
+        };
+        let generated =
+            select::candidates_objects(perception, &images, &initial, &kept, &d.stationary)
+                .map_err(failed)?;
         // Compared by cosine, the two sides' embeddings must come from one describer.
         let lengths = |objects: &[select::Seen]| objects.first().map(|o| o.embedding.len());
         if let Some(real) = lengths(&d.objects)
@@ -185,7 +186,7 @@ impl Operator for SelectNode {
                 "the real objects' embeddings have {real} values and the candidates' {generated}: give `describe.backend` and `select.embedder` the same backend"
             )));
         }
-        let s = select::select(&d.objects, &generated, d.width, d.height);
+        let s = select::select(&d.objects, &generated);
         match s.chosen {
             Some(k) => ctx.send(
                 "selected",
@@ -278,14 +279,17 @@ pub(super) fn register(r: &mut Registry) {
         outputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Resample>("resample")],
         params: vec![
             param("attempts", Int, Some("3"), "batches to try before giving up"),
+            param("segmenter", Text, Some("classical"), "segmenter of the candidates, as `segment.backend`: `classical`, `onnx` or `fused`"),
             param("embedder", Text, Some("classical"), "describer of the candidates' objects, as `describe.backend`: `classical` or `onnx`"),
-            param("models", Text, Some(""), "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)"),
+            param("models", Text, Some(""), "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
         build: |p| {
+            let models = p.text("models")?;
             Ok(Box::new(SelectNode {
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
-                describer: describer("embedder", p.text("embedder")?, p.text("models")?)?,
+                segmenter: segmenter("segmenter", p.text("segmenter")?, models, Default::default())?,
+                describer: describer("embedder", p.text("embedder")?, models)?,
             }))
         },
     });

@@ -81,6 +81,16 @@ fn describer(
     describer_for(backend, models).map_err(|e| param_err(param, e))
 }
 
+/// The segmenter a node's `param` names (see [`segmenter_with`]).
+fn segmenter(
+    param: &str,
+    backend: &str,
+    models: &str,
+    classical: crate::segment::Params,
+) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, OperatorError> {
+    segmenter_with(backend, models, classical).map_err(|e| param_err(param, e))
+}
+
 /// The describer `backend` names: `classical`, or `onnx` (MobileNetV2 and the plain nouns,
 /// loaded once from the models folder `models`, empty for the default one); or why not.
 pub fn describer_for(
@@ -88,22 +98,58 @@ pub fn describer_for(
     models: &str,
 ) -> Result<std::sync::Arc<dyn crate::describe::Describer>, String> {
     use crate::learned::LearnedDescriber;
-    use crate::models::{Models, default_dir};
     match backend {
         "classical" => Ok(std::sync::Arc::new(crate::describe::Classical)),
         "onnx" => {
-            let dir = if models.is_empty() {
-                default_dir()
-            } else {
-                models.into()
-            };
-            let models = Models::open(&dir).map_err(|e| e.to_string())?;
+            let models = open_models(models)?;
             let d = LearnedDescriber::load(&models, Default::default(), Default::default())
                 .map_err(|e| e.to_string())?;
             Ok(std::sync::Arc::new(d))
         }
         other => Err(format!(
             "`{other}` is not a describer; use `classical` or `onnx`"
+        )),
+    }
+}
+
+/// The models folder `dir`, or the default one when empty.
+fn open_models(dir: &str) -> Result<crate::models::Models, String> {
+    use crate::models::{Models, default_dir};
+    let dir = if dir.is_empty() {
+        default_dir()
+    } else {
+        dir.into()
+    };
+    Models::open(&dir).map_err(|e| e.to_string())
+}
+
+/// The segmenter a node parameter names, loaded once: `classical`, `onnx` (the detector's
+/// proposals with masks from their boxes) or `fused`.
+pub fn segmenter_for(
+    backend: &str,
+    models: &str,
+) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, String> {
+    segmenter_with(backend, models, Default::default())
+}
+
+/// [`segmenter_for`] with the classical segmenter's tunables (`fused` uses them too).
+pub fn segmenter_with(
+    backend: &str,
+    models: &str,
+    classical: crate::segment::Params,
+) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, String> {
+    use crate::segmenter::{Classical, Proposals};
+    match backend {
+        "classical" => Ok(std::sync::Arc::new(Classical(classical))),
+        "onnx" | "fused" => {
+            let models = open_models(models)?;
+            let mut s = Proposals::load(&models, Default::default(), backend == "fused")
+                .map_err(|e| e.to_string())?;
+            s.classical = classical;
+            Ok(std::sync::Arc::new(s))
+        }
+        other => Err(format!(
+            "`{other}` is not a segmenter; use `classical`, `onnx` or `fused`"
         )),
     }
 }

@@ -1,10 +1,11 @@
 //! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
 
-use super::{describer, failed, list, param, param_from};
+use super::{describer, failed, list, param, param_from, segmenter};
 use crate::describe::Describer;
 use crate::messages::{Described, Objects, Prompted, frame_rgb};
 use crate::prompt::{self, MaskParams, Region};
 use crate::segment;
+use crate::segmenter::Segmenter;
 use crate::select::Seen;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
@@ -12,12 +13,12 @@ use dallebot_node::{
 use dallebot_shm::frame::Frame;
 use std::sync::Arc;
 
-struct SegmentNode(segment::Params);
+struct SegmentNode(Arc<dyn Segmenter>);
 
 impl Operator for SegmentNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
-        let seg = segment::segment(&rgb, &self.0);
+        let seg = self.0.segment(&rgb).map_err(failed)?;
         if seg.objects.is_empty() {
             return Err(failed(
                 "no objects found on the table: is the image a top-down view of a table with objects on it?",
@@ -116,10 +117,22 @@ fn segment_spec() -> OperatorSpec {
     use ParamKind::*;
     OperatorSpec {
         name: "segment",
-        summary: "instance masks of the objects on the table (classical `table` backend)",
+        summary: "instance masks of the objects on the table (`classical`, `onnx` or `fused` backend)",
         inputs: vec![PortSpec::of::<Frame>("rgb")],
         outputs: vec![PortSpec::of::<Objects>("objects")],
         params: vec![
+            param(
+                "backend",
+                Text,
+                Some("classical"),
+                "`classical` (table model), `onnx` (NanoDet-m proposals, masks from their boxes) or `fused` (both; needs ONNX Runtime)",
+            ),
+            param(
+                "models",
+                Text,
+                Some(""),
+                "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)",
+            ),
             param_from(
                 "seed_z",
                 Float,
@@ -140,12 +153,18 @@ fn segment_spec() -> OperatorSpec {
             ),
         ],
         build: |p| {
-            Ok(Box::new(SegmentNode(segment::Params {
+            let classical = segment::Params {
                 seed_z: p.f64("seed_z")? as f32,
                 grow_z: p.f64("grow_z")? as f32,
                 min_area: p.i64("min_area")?.max(1) as u32,
                 ..segment::Params::default()
-            })))
+            };
+            Ok(Box::new(SegmentNode(segmenter(
+                "backend",
+                p.text("backend")?,
+                p.text("models")?,
+                classical,
+            )?)))
         },
     }
 }
