@@ -234,7 +234,7 @@ pub fn nms(mut dets: Vec<Detection>, iou: f32) -> Vec<Detection> {
 
 /// The image as the model's input: resized to 416 x 416 (bilinear), BGR, normalised, planar.
 pub fn preprocess(img: &RgbImage, out: &mut Vec<f32>) {
-    planar_input(img, SIDE, [2, 1, 0], 1.0, MEAN_BGR, STD_BGR, out);
+    planar_input(img, (SIDE, SIDE), [2, 1, 0], 1.0, MEAN_BGR, STD_BGR, out);
 }
 
 /// NanoDet-m loaded once, with its input buffer reused between images.

@@ -30,7 +30,7 @@ pub struct Analysis {
 /// The crop as the model's input: resized to 224 x 224 (bilinear), RGB scaled to [0, 1] and
 /// normalised by ImageNet's statistics, planar.
 pub fn preprocess(crop: &RgbImage, out: &mut Vec<f32>) {
-    planar_input(crop, SIDE, [0, 1, 2], 1.0 / 255.0, MEAN, STD, out);
+    planar_input(crop, (SIDE, SIDE), [0, 1, 2], 1.0 / 255.0, MEAN, STD, out);
 }
 
 /// MobileNetV2 loaded once, with its class names and a reused input buffer.

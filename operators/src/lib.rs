@@ -19,6 +19,7 @@ pub mod embed;
 pub mod eval;
 pub mod image_file;
 pub mod imagine;
+pub mod instance;
 pub mod layout;
 pub mod learned;
 pub mod messages;

@@ -206,19 +206,20 @@ impl Model {
     }
 }
 
-/// An image as a model's planar input: resized to `side` x `side` (bilinear), channel `c` of
-/// the input taken from RGB channel `order[c]` as `(value * scale - mean[c]) / std[c]`.
+/// An image as a model's planar input: resized to `size` (width, height; bilinear), channel
+/// `c` of the input taken from RGB channel `order[c]` as `(value * scale - mean[c]) / std[c]`.
 pub fn planar_input(
     img: &image::RgbImage,
-    side: u32,
+    size: (u32, u32),
     order: [usize; 3],
     scale: f32,
     mean: [f32; 3],
     std: [f32; 3],
     out: &mut Vec<f32>,
 ) {
-    let small = image::imageops::resize(img, side, side, image::imageops::FilterType::Triangle);
-    let plane = (side * side) as usize;
+    let (w, h) = size;
+    let small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+    let plane = (w * h) as usize;
     out.clear();
     out.resize(3 * plane, 0.0);
     for (i, p) in small.pixels().enumerate() {

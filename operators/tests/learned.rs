@@ -5,30 +5,14 @@
 
 use dallebot_operators::detect::{self, DetectParams, NanoDet};
 use dallebot_operators::models::Models;
-use dallebot_operators::onnx::{self, Model, OnnxError, Threads};
+use dallebot_operators::onnx::{Model, OnnxError, Threads};
 use std::path::{Path, PathBuf};
+
+mod common;
+use common::runtime;
 
 fn models_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
-}
-
-/// Whether the tests can run: the runtime is there, or it is not required here.
-fn runtime() -> bool {
-    let (path, how) = onnx::runtime_library();
-    if path.is_file() {
-        return true;
-    }
-    if std::env::var_os("DALLEBOT_REQUIRE_ONNX").is_some() {
-        panic!(
-            "DALLEBOT_REQUIRE_ONNX is set but there is no ONNX Runtime at {} ({how}); run tools/setup",
-            path.display()
-        );
-    }
-    eprintln!(
-        "skipped: no ONNX Runtime at {} ({how}); tools/setup installs it",
-        path.display()
-    );
-    false
 }
 
 fn coffee() -> image::RgbImage {

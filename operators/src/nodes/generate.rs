@@ -280,6 +280,7 @@ pub(super) fn register(r: &mut Registry) {
         params: vec![
             param("attempts", Int, Some("3"), "batches to try before giving up"),
             param("segmenter", Text, Some("classical"), "segmenter of the candidates, as `segment.backend`: `classical`, `onnx` or `fused`"),
+            param("model", Text, Some(""), "as `segment.model`: the instance-segmentation model for `onnx`"),
             param("embedder", Text, Some("classical"), "describer of the candidates' objects, as `describe.backend`: `classical` or `onnx`"),
             param("models", Text, Some(""), "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
@@ -288,7 +289,7 @@ pub(super) fn register(r: &mut Registry) {
             Ok(Box::new(SelectNode {
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
-                segmenter: segmenter("segmenter", p.text("segmenter")?, models, Default::default())?,
+                segmenter: segmenter("segmenter", p.text("segmenter")?, models, p.text("model")?, Default::default())?,
                 describer: describer("embedder", p.text("embedder")?, models)?,
             }))
         },

@@ -86,9 +86,10 @@ fn segmenter(
     param: &str,
     backend: &str,
     models: &str,
+    model: &str,
     classical: crate::segment::Params,
 ) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, OperatorError> {
-    segmenter_with(backend, models, classical).map_err(|e| param_err(param, e))
+    segmenter_with(backend, models, model, classical).map_err(|e| param_err(param, e))
 }
 
 /// The describer `backend` names: `classical`, or `onnx` (MobileNetV2 and the plain nouns,
@@ -129,18 +130,26 @@ pub fn segmenter_for(
     backend: &str,
     models: &str,
 ) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, String> {
-    segmenter_with(backend, models, Default::default())
+    segmenter_with(backend, models, "", Default::default())
 }
 
-/// [`segmenter_for`] with the classical segmenter's tunables (`fused` uses them too).
+/// [`segmenter_for`] with an instance-segmentation `model` of the manifest for `onnx` (empty:
+/// the detector's proposals) and the classical segmenter's tunables (`fused` uses them too).
 pub fn segmenter_with(
     backend: &str,
     models: &str,
+    model: &str,
     classical: crate::segment::Params,
 ) -> Result<std::sync::Arc<dyn crate::segmenter::Segmenter>, String> {
     use crate::segmenter::{Classical, Proposals};
     match backend {
         "classical" => Ok(std::sync::Arc::new(Classical(classical))),
+        "onnx" if !model.is_empty() => {
+            let models = open_models(models)?;
+            let net = crate::instance::InstanceNet::load(&models, model, Default::default())
+                .map_err(|e| e.to_string())?;
+            Ok(std::sync::Arc::new(net))
+        }
         "onnx" | "fused" => {
             let models = open_models(models)?;
             let mut s = Proposals::load(&models, Default::default(), backend == "fused")

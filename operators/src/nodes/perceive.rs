@@ -133,6 +133,12 @@ fn segment_spec() -> OperatorSpec {
                 Some(""),
                 "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)",
             ),
+            param(
+                "model",
+                Text,
+                Some(""),
+                "`onnx`: an instance-segmentation model of the manifest to use instead of the detector's proposals (its contract: README)",
+            ),
             param_from(
                 "seed_z",
                 Float,
@@ -163,6 +169,7 @@ fn segment_spec() -> OperatorSpec {
                 "backend",
                 p.text("backend")?,
                 p.text("models")?,
+                p.text("model")?,
                 classical,
             )?)))
         },
