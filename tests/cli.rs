@@ -184,3 +184,97 @@ fn eval_photos_scores_every_photograph_against_its_ground_truth() {
     let o = dallebot(&["eval", "photos", "--truth", "no/such/truth.json"]);
     assert_clear_failure(&o, &["no/such/truth.json"]);
 }
+
+/// `dallebot` with extra environment variables.
+fn dallebot_with(env: &[(&str, &std::path::Path)], args: &[&str]) -> std::process::Output {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_dallebot"));
+    c.args(args).current_dir(root());
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run dallebot")
+}
+
+/// A copy of the shipped models folder whose manifest and files `change` may alter.
+fn models_copy(change: impl FnOnce(&std::path::Path)) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let from = root().join("models");
+    for rel in [
+        "models.json",
+        "detector/nanodet_m_416_coco.onnx",
+        "embedder/mobilenet_v2_imagenet.onnx",
+        "embedder/imagenet_classes.txt",
+    ] {
+        let to = dir.path().join(rel);
+        std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+        std::fs::copy(from.join(rel), to).unwrap();
+    }
+    change(dir.path());
+    dir
+}
+
+#[test]
+fn learned_perception_without_its_runtime_or_with_a_broken_model_says_what_to_do() {
+    let missing = std::path::Path::new("/nonexistent/libonnxruntime.so");
+    let coffee = path_str(&root().join("tests/data/coffee.png")).to_owned();
+    let out = tempfile::tempdir().unwrap();
+    let plan = |perception: &str, env: &[(&str, &std::path::Path)]| {
+        let args = [
+            "plan",
+            "--perception",
+            perception,
+            "--initial",
+            &coffee,
+            "--out",
+        ];
+        let mut args = args.to_vec();
+        args.push(path_str(out.path()));
+        dallebot_with(env, &args)
+    };
+    let o = plan("learned", &[("ORT_DYLIB_PATH", missing)]);
+    assert_eq!(o.status.code(), Some(2));
+    assert_clear_failure(&o, &["ONNX Runtime is not installed", "tools/setup"]);
+    // `auto` says that it falls back, and why.
+    let o = plan("auto", &[("ORT_DYLIB_PATH", missing)]);
+    assert!(
+        stderr(&o).contains("perception: classical, since the learned one cannot load"),
+        "{}",
+        stderr(&o)
+    );
+
+    let eval = |dir: &std::path::Path| {
+        dallebot_with(
+            &[("DALLEBOT_MODELS", dir)],
+            &["eval", "photos", "--segment", "fused", "--describe", "onnx"],
+        )
+    };
+    let detector = "detector/nanodet_m_416_coco.onnx";
+    let truncated = models_copy(|d| {
+        let bytes = std::fs::read(d.join(detector)).unwrap();
+        std::fs::write(d.join(detector), &bytes[..bytes.len() / 3]).unwrap();
+    });
+    let o = eval(truncated.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert_clear_failure(
+        &o,
+        &[
+            "nanodet_m_416_coco.onnx",
+            "562078b02b2bc0a0",
+            "truncated or altered",
+        ],
+    );
+    let gone = models_copy(|d| std::fs::remove_file(d.join(detector)).unwrap());
+    let o = eval(gone.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert_clear_failure(&o, &["nanodet_m_416_coco.onnx` is missing"]);
+    // A manifest that promises another output than the network has.
+    let contract = models_copy(|d| {
+        let m = std::fs::read_to_string(d.join("models.json")).unwrap();
+        std::fs::write(d.join("models.json"), m.replace("Identity_5:0", "boxes")).unwrap();
+    });
+    if std::env::var_os("DALLEBOT_REQUIRE_ONNX").is_some() {
+        let o = eval(contract.path());
+        assert_eq!(o.status.code(), Some(2));
+        assert_clear_failure(&o, &["nanodet-m-coco", "contract", "no output `boxes`"]);
+    }
+}

@@ -10,8 +10,11 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 fn plan(initial: &Path, out: &Path, more: &[&str]) -> Output {
+    // The classical perception: these tests are about reading files, not about the models.
     let mut args = vec![
         "plan",
+        "--perception",
+        "classical",
         "--initial",
         path_str(initial),
         "--out",

@@ -126,6 +126,8 @@ fn plan_on_the_synthesisers_files_equals_the_run_on_its_scene() {
     // The run's chosen goal, given back as the user's goal image: the same plan.
     let o = dallebot(&[
         "plan",
+        "--perception",
+        "classical",
         "--initial",
         path_str(&scene.join("rgb.png")),
         "--depth",
@@ -191,6 +193,8 @@ fn plan_on_a_users_own_pair_uses_the_default_camera() {
     // stay by default: say that nothing stays.
     let o = dallebot(&[
         "plan",
+        "--perception",
+        "classical",
         "--initial",
         path_str(&initial),
         "--goal",
@@ -239,6 +243,8 @@ fn plan_says_what_is_wrong_with_bad_input() {
     let plan = |initial: &Path, goal: &Path| {
         dallebot(&[
             "plan",
+            "--perception",
+            "classical",
             "--initial",
             path_str(initial),
             "--goal",

@@ -32,13 +32,55 @@ pub struct PlanArgs {
     /// Record every stream to this MCAP file.
     #[arg(long, value_name = "OUT.mcap")]
     record: Option<PathBuf>,
-    /// Override a pipeline parameter: `node.param=value` (repeatable).
+    /// Which perception: `learned` (the detector fused with the table model, MobileNetV2's
+    /// nouns and embeddings; needs ONNX Runtime and the models), `classical`, or `auto`:
+    /// learned when the runtime and the models are there, classical otherwise.
+    #[arg(long, value_enum, default_value = "auto")]
+    perception: Perception,
+    /// Override a pipeline parameter: `node.param=value` (repeatable; wins over --perception).
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     set: Vec<String>,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Perception {
+    Auto,
+    Learned,
+    Classical,
+}
+
+/// The parameters of the learned perception, on the real image and on every candidate.
+const LEARNED: [&str; 4] = [
+    "segment.backend=fused",
+    "describe.backend=onnx",
+    "select.segmenter=fused",
+    "select.embedder=onnx",
+];
+
+/// The overrides of the chosen perception, saying on stderr which it is and why.
+fn perception(choice: Perception) -> Result<Vec<String>> {
+    use dallebot_operators::nodes::{describer_for, segmenter_for};
+    if choice == Perception::Classical {
+        eprintln!("perception: classical (as asked)");
+        return Ok(Vec::new());
+    }
+    let ready = segmenter_for("fused", "").and_then(|_| describer_for("onnx", "").map(|_| ()));
+    match (ready, choice) {
+        (Ok(()), _) => {
+            eprintln!("perception: learned (NanoDet-m fused with the table model, MobileNetV2)");
+            Ok(LEARNED.iter().map(|s| s.to_string()).collect())
+        }
+        (Err(e), Perception::Learned) => anyhow::bail!("--perception learned: {e}"),
+        (Err(e), _) => {
+            eprintln!("perception: classical, since the learned one cannot load: {e}");
+            Ok(Vec::new())
+        }
+    }
+}
+
 pub fn plan(args: PlanArgs) -> Result<()> {
     let mut all = plan_overrides(&args)?;
+    all.extend(perception(args.perception)?);
     all.extend(args.set.iter().cloned());
     let mut df = Dataflow::from_text(
         "dataflow.yaml (embedded)",

@@ -45,6 +45,7 @@ impl Operator for ImagineNode {
         let batch = match &self.backend {
             ImagineBackend::Files(paths) => given(paths, resample.as_ref(), &rgb, attempt)?,
             ImagineBackend::Procedural(generated) => {
+                drawable(&d)?;
                 let mpp = info.metres_per_pixel;
                 let drawn = procedural(generated, self.count, &p, &rgb, &d, mpp, ctx.rng());
                 Candidates {
@@ -100,6 +101,26 @@ fn given(
         out.injected_failures.push(None);
     }
     Ok(out)
+}
+
+/// Refuses a scene the procedural generator cannot draw: it knows only the synthesiser's
+/// objects, and a goal without some of the scene's objects can never pass selection.
+fn drawable(d: &Described) -> Result<(), OperatorError> {
+    let unknown: Vec<&str> = d
+        .objects
+        .iter()
+        .filter(|o| o.movable && Class::from_noun(&o.noun).is_none())
+        .map(|o| o.noun.as_str())
+        .collect();
+    if unknown.is_empty() {
+        return Ok(());
+    }
+    let known: Vec<&str> = Class::ALL.iter().map(|c| c.noun()).collect();
+    Err(failed(format!(
+        "the offline generator draws only the scene synthesiser's objects ({}); it cannot draw {}: give goal images from a generator (`--goal`, or imagine.backend=files)",
+        known.join(", "),
+        unknown.join(", ")
+    )))
 }
 
 /// `count` candidates from the procedural generator, of the described objects it can draw.
