@@ -98,6 +98,30 @@ impl MobileNet {
         })
     }
 
+    /// The feature map of `crop` seen at `size` (width, height; multiples of 32 keep the
+    /// grid exact): channel-major, and its number of cells.
+    pub fn features_at(
+        &mut self,
+        crop: &RgbImage,
+        size: (u32, u32),
+    ) -> Result<(Vec<f32>, usize), OnnxError> {
+        planar_input(
+            crop,
+            size,
+            [0, 1, 2],
+            1.0 / 255.0,
+            MEAN,
+            STD,
+            &mut self.input,
+        );
+        let shape = [1, 3, size.1 as usize, size.0 as usize];
+        self.model.run(&self.input, &shape, |out| {
+            let dims = &out[1].0;
+            let cells = dims.iter().skip(2).product::<i64>().max(0) as usize;
+            (out[1].1.to_vec(), cells)
+        })
+    }
+
     /// The `k` most likely ImageNet classes of an analysis, with their logits.
     pub fn top(&self, a: &Analysis, k: usize) -> Vec<(&str, f32)> {
         let mut order: Vec<usize> = (0..a.logits.len()).collect();

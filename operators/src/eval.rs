@@ -205,7 +205,7 @@ pub fn run_selection(
     };
     let generated = select::candidates_objects(perception, &images, &view.rgb, &kept, &stays)
         .expect("the classical segmenter and describer do not fail");
-    let selection = select::select(&real, &generated);
+    let selection = select::select(&real, &generated, &select::MatchWeights::default());
     (real, generated, candidates, selection)
 }
 
@@ -306,6 +306,12 @@ pub struct PoseReport {
     /// Half-turn flips among knives, forks and spoons, and how many of those there were.
     pub cutlery: usize,
     pub cutlery_flips: usize,
+    /// The same pairs with the twin's colours inverted (light and dark parts swapped):
+    /// half-turn flips of any class, and the median rotation error.
+    pub inverted_flips: usize,
+    pub inverted_median_rotation_deg: f64,
+    /// The pairs whose inverted twin flipped: (pair, class).
+    pub inverted_flipped: Vec<(usize, Class)>,
 }
 
 /// An instance drawn alone at `pose` on a plain table, 700 x 700 px of 0.54 m.
@@ -326,13 +332,26 @@ pub fn draw_alone(inst: &Instance, pose: Pose2) -> (RgbImage, Mask) {
     (img, mask)
 }
 
+/// `img` with the colours inside `mask` inverted.
+fn inverted_inside(img: &RgbImage, mask: &Mask) -> RgbImage {
+    let mut out = img.clone();
+    for (u, v) in mask.pixels() {
+        let p = out.get_pixel_mut(u, v);
+        p.0 = p.0.map(|c| 255 - c);
+    }
+    out
+}
+
 /// Pose estimation on `n` pairs of a real instance and its restyled, rescaled twin at
-/// known poses, for the classes whose orientation is defined.
-pub fn evaluate_pose(seed: u64, n: usize) -> PoseReport {
+/// known poses, for the classes whose orientation is defined (up to a half turn for the
+/// half-turn symmetric ones); each pair again with the
+/// twin's colours inverted. Near-equal fits are told apart by `judge` when given.
+pub fn evaluate_pose(seed: u64, n: usize, judge: Option<&dyn pose::FlipJudge>) -> PoseReport {
     let classes: Vec<Class> = Class::ALL.into_iter().filter(|c| !c.round()).collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut pos = Vec::new();
     let mut rot = Vec::new();
+    let mut rot_inverted = Vec::new();
     let mut r = PoseReport::default();
     let px = |p: Pose2| (350.0 + p.x * 700.0 / 0.54, 350.0 - p.y * 700.0 / 0.54);
     for k in 0..n {
@@ -347,7 +366,10 @@ pub fn evaluate_pose(seed: u64, n: usize) -> PoseReport {
         let (a, b) = (pose_at(&mut rng), pose_at(&mut rng));
         let (ia, ma) = draw_alone(&real, a);
         let (ib, mb) = draw_alone(&twin, b);
-        let t = pose::estimate(&ia, &ma, &ib, &mb, &pose::Params::default());
+        let params = pose::Params::default();
+        let t = pose::estimate_judged(&ia, &ma, &ib, &mb, &params, judge);
+        let dark = inverted_inside(&ib, &mb);
+        let ti = pose::estimate_judged(&ia, &ma, &dark, &mb, &params, judge);
         let scale = twin.scale / real.scale;
         let (cu, cv) = ma.centroid();
         let (oa, ob) = (px(a), px(b));
@@ -356,15 +378,32 @@ pub fn evaluate_pose(seed: u64, n: usize) -> PoseReport {
         let (s, c) = d.sin_cos();
         let truth = (ob.0 + c * dx - s * dy, ob.1 - (s * dx + c * dy));
         pos.push((t.goal_x - truth.0).hypot(t.goal_y - truth.1));
-        let e = wrap_angle(t.rotation - d).abs();
+        // A half-turn symmetric object is right either way round.
+        let error = |rotation: f64| {
+            let e = wrap_angle(rotation - d).abs();
+            if class.half_turn_symmetric() {
+                e.min(PI - e)
+            } else {
+                e
+            }
+        };
+        let e = error(t.rotation);
         rot.push(e.to_degrees());
         if matches!(class, Class::Knife | Class::Fork | Class::Spoon) {
             r.cutlery += 1;
             r.cutlery_flips += (e > PI / 2.0) as usize;
         }
+        let ei = error(ti.rotation);
+        rot_inverted.push(ei.to_degrees());
+        if ei > PI / 2.0 {
+            r.inverted_flips += 1;
+            r.inverted_flipped.push((k, class));
+        }
     }
     pos.sort_by(f64::total_cmp);
     rot.sort_by(f64::total_cmp);
+    rot_inverted.sort_by(f64::total_cmp);
+    r.inverted_median_rotation_deg = rot_inverted.get(n / 2).copied().unwrap_or(0.0);
     r.pairs = n;
     r.median_position_px = pos.get(pos.len() / 2).copied().unwrap_or(0.0);
     r.median_rotation_deg = rot.get(rot.len() / 2).copied().unwrap_or(0.0);

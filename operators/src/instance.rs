@@ -63,6 +63,7 @@ impl InstanceNet {
 }
 
 /// One instance as the network gave it, in input pixels.
+#[derive(Debug)]
 struct Raw {
     score: f32,
     mask: Vec<bool>,

@@ -1,7 +1,9 @@
 //! Object pose estimation in image space [III-E]: the initial mask is rescaled to the size of
 //! its match in the goal image, aligned to it by trimmed ICP from many starting angles, and
 //! among solutions that fit about equally well (a knife's mask fits both ways round) the one
-//! with the lowest photometric loss between the goal crop and the transformed real crop wins.
+//! with the lowest loss between the goal crop and the transformed real crop wins: the
+//! feature-map loss of a [`FlipJudge`] (MobileNetV2's features on crops aligned to the goal
+//! object's axis) when one is given, else the photometric loss.
 //!
 //! Internally points use a y-up frame, `(u, -v)`, so that angles are counter-clockwise as
 //! the image is displayed.
@@ -170,6 +172,90 @@ fn luma(img: &RgbImage, u: i64, v: i64) -> Option<f64> {
     Some((0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64) / 255.0)
 }
 
+/// What tells apart solutions that fit the masks about equally well (a knife's mask fits
+/// both ways round): how unlike two crops of one object are, seen in the same frame.
+pub trait FlipJudge: Send + Sync {
+    /// Lower is more alike; `None` when it cannot judge (the photometric loss decides).
+    fn dissimilarity(&self, a: &RgbImage, b: &RgbImage) -> Option<f64>;
+}
+
+/// The grey that stands for "not the object" in aligned crops, so that neither the table
+/// nor the neighbours take part in the comparison.
+const OUTSIDE: image::Rgb<u8> = image::Rgb([128, 128, 128]);
+
+/// Long side of an aligned crop, pixels.
+const CROP_SIDE: f64 = 224.0;
+
+/// Goal pixel -> initial pixel under `t`, the initial mask's centroid being `centroid`.
+fn inverse(t: &Transform, centroid: (f64, f64)) -> impl Fn(f64, f64) -> (f64, f64) {
+    let (s, c) = t.rotation.sin_cos();
+    let t = *t;
+    move |x, y| {
+        let (dx, dy) = (x - t.goal_x, -(y - t.goal_y));
+        let (rx, ry) = (c * dx + s * dy, -s * dx + c * dy);
+        (centroid.0 + rx / t.scale, centroid.1 - ry / t.scale)
+    }
+}
+
+/// Two crops in the goal object's own frame (long axis horizontal, tight around its mask):
+/// the goal object's, and the initial object's as `t` would place it. Outside each mask
+/// the crop is [`OUTSIDE`].
+pub fn aligned_crops(
+    initial: &RgbImage,
+    initial_mask: &Mask,
+    goal: &RgbImage,
+    goal_mask: &Mask,
+    t: &Transform,
+    centroid: (f64, f64),
+) -> (RgbImage, RgbImage) {
+    let (cu, cv) = goal_mask.centroid();
+    let (angle, _, _) = goal_mask.principal_axes();
+    // Axes in image coordinates (y down): along the object and across it.
+    let (along, across) = ((angle.cos(), -angle.sin()), (angle.sin(), angle.cos()));
+    let project = |(u, v): (u32, u32), e: (f64, f64)| {
+        (u as f64 + 0.5 - cu) * e.0 + (v as f64 + 0.5 - cv) * e.1
+    };
+    let span = |e| {
+        goal_mask
+            .pixels()
+            .fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+                let x = project(p, e);
+                (lo.min(x), hi.max(x))
+            })
+    };
+    let ((a0, a1), (b0, b1)) = (span(along), span(across));
+    let step = ((a1 - a0).max(b1 - b0) + 2.0) / CROP_SIDE;
+    let (w, h) = (
+        (((a1 - a0) + 2.0) / step).ceil().max(8.0) as u32,
+        (((b1 - b0) + 2.0) / step).ceil().max(8.0) as u32,
+    );
+    let at = |i: u32, j: u32| {
+        let (x, y) = (
+            a0 - 1.0 + (i as f64 + 0.5) * step,
+            b0 - 1.0 + (j as f64 + 0.5) * step,
+        );
+        (
+            cu + x * along.0 + y * across.0,
+            cv + x * along.1 + y * across.1,
+        )
+    };
+    let sample = |img: &RgbImage, mask: &Mask, (u, v): (f64, f64)| {
+        let (iu, iv) = (u.floor() as i64, v.floor() as i64);
+        if mask.get(iu, iv) {
+            *img.get_pixel(iu as u32, iv as u32)
+        } else {
+            OUTSIDE
+        }
+    };
+    let back = inverse(t, centroid);
+    let goal_crop = RgbImage::from_fn(w, h, |i, j| sample(goal, goal_mask, at(i, j)));
+    let initial_crop = RgbImage::from_fn(w, h, |i, j| {
+        let (x, y) = at(i, j);
+        sample(initial, initial_mask, back(x, y))
+    });
+    (initial_crop, goal_crop)
+}
+
 /// Photometric loss of a candidate transform, and the IoU of the transformed initial mask
 /// with the goal mask. Both crops are normalised (zero mean, unit spread of luminance) so
 /// that a generated instance of another colour still compares by its light and dark parts.
@@ -181,13 +267,7 @@ fn compare(
     t: &Transform,
     centroid: (f64, f64),
 ) -> (f64, f64) {
-    // Inverse map: goal pixel → initial pixel.
-    let (s, c) = t.rotation.sin_cos();
-    let back = |x: f64, y: f64| -> (f64, f64) {
-        let (dx, dy) = (x - t.goal_x, -(y - t.goal_y));
-        let (rx, ry) = (c * dx + s * dy, -s * dx + c * dy);
-        (centroid.0 + rx / t.scale, centroid.1 - ry / t.scale)
-    };
+    let back = inverse(t, centroid);
     let mut pairs = Vec::new();
     let mut inter = 0u64;
     for (u, v) in goal_mask.pixels() {
@@ -224,13 +304,25 @@ fn compare(
 }
 
 /// Estimates how the object of `initial_mask` in `initial` must move to look like the one
-/// of `goal_mask` in `goal`.
+/// of `goal_mask` in `goal`; near-equal fits are told apart photometrically.
 pub fn estimate(
     initial: &RgbImage,
     initial_mask: &Mask,
     goal: &RgbImage,
     goal_mask: &Mask,
     p: &Params,
+) -> Transform {
+    estimate_judged(initial, initial_mask, goal, goal_mask, p, None)
+}
+
+/// [`estimate`], with near-equal fits told apart by `judge` when given.
+pub fn estimate_judged(
+    initial: &RgbImage,
+    initial_mask: &Mask,
+    goal: &RgbImage,
+    goal_mask: &Mask,
+    p: &Params,
+    judge: Option<&dyn FlipJudge>,
 ) -> Transform {
     let ci = initial_mask.centroid();
     let cg = goal_mask.centroid();
@@ -292,9 +384,26 @@ pub fn estimate(
         solutions.push(Transform { fit, loss, ..cand });
     }
     let best_fit = solutions.iter().map(|s| s.fit).fold(0.0, f64::max);
-    solutions
+    let mut near: Vec<Transform> = solutions
         .into_iter()
         .filter(|s| s.fit >= best_fit - p.near_equal)
+        .collect();
+    // The judge's losses replace the photometric ones only when it can judge every solution.
+    if let Some(judge) = judge.filter(|_| near.len() > 1) {
+        let losses: Option<Vec<f64>> = near
+            .iter()
+            .map(|t| {
+                let (a, b) = aligned_crops(initial, initial_mask, goal, goal_mask, t, ci);
+                judge.dissimilarity(&a, &b)
+            })
+            .collect();
+        if let Some(losses) = losses {
+            for (t, l) in near.iter_mut().zip(losses) {
+                t.loss = l;
+            }
+        }
+    }
+    near.into_iter()
         .fold(None::<Transform>, |best, s| match best {
             Some(b) if b.loss <= s.loss => Some(b),
             _ => Some(s),
@@ -308,7 +417,7 @@ mod tests {
 
     #[test]
     fn recovers_known_moves_of_restyled_twins() {
-        let r = crate::eval::evaluate_pose(42, 27);
+        let r = crate::eval::evaluate_pose(42, 27, None);
         assert!(r.median_position_px <= 2.0, "{r:?}");
         assert!(r.median_rotation_deg <= 1.0, "{r:?}");
         assert_eq!(r.cutlery_flips, 0, "{r:?}");

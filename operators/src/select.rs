@@ -1,7 +1,8 @@
 //! Image selection and object matching [III-D]: drop generated candidates with the wrong
 //! number of objects or with movable objects overlapping, match real to generated objects
-//! by the cosine similarity of their embeddings with the Hungarian algorithm, and keep the
-//! candidate with the best total similarity. Every decision is part of the result.
+//! by a match score (the cosine similarity of their embeddings, with the nouns, sizes and
+//! shapes as [`MatchWeights`] says) with the Hungarian algorithm, and keep the candidate
+//! with the best total score. Every decision is part of the result.
 
 use crate::describe::{DescribeError, Describer, cosine};
 use crate::segment;
@@ -46,7 +47,8 @@ pub struct Verdict {
     pub candidate: usize,
     pub found: usize,
     pub rejected: Option<Rejection>,
-    /// Cosine similarities, real object i (row) against generated object j (column).
+    /// Match scores ([`MatchWeights`]), real object i (row) against generated object j
+    /// (column).
     pub similarity: Vec<Vec<f32>>,
     /// For each real object, its generated match (when matched).
     pub matches: Vec<Option<usize>>,
@@ -89,8 +91,11 @@ pub fn hungarian(similarity: &[Vec<f32>]) -> Vec<Option<usize>> {
 }
 
 /// Share of the smaller object that may lie inside the other's convex hull before the two
-/// count as overlapping: contact along a rim, or an apple in a banana's curve, stays below.
-pub const OCCLUSION: f64 = 0.1;
+/// count as overlapping. Convex objects in contact (fruit heaped together, a knife against a
+/// plate's rim) have none; a spoon laid across a mug and cut by the segmenter into a bowl and
+/// a mug-with-a-handle had 1.1 %. An object nestled in another's curve (an apple in a
+/// banana's) counts as overlapping: that is the price of catching the first case.
+pub const OCCLUSION: f64 = 0.005;
 
 /// Whether two instances overlap: they share pixels, or one lies in a bite out of the other's
 /// outline (what an occluding object leaves), measured against the convex hulls. Objects that
@@ -101,12 +106,14 @@ pub fn overlapping(a: &Mask, b: &Mask) -> bool {
     if ax1 <= bx0 || bx1 <= ax0 || ay1 <= by0 || by1 <= ay0 {
         return false;
     }
-    if a.overlap(b) > 0 {
-        return true;
-    }
+    a.overlap(b) > 0 || occlusion(a, b) > OCCLUSION
+}
+
+/// How much of two instances lies inside the other's convex hull, as a share of the smaller.
+pub fn occlusion(a: &Mask, b: &Mask) -> f64 {
     let inside = |m: &Mask, hull: &[(f64, f64)]| m.pixels().filter(|&p| in_hull(hull, p)).count();
     let intruding = inside(a, &hull(b)) + inside(b, &hull(a));
-    intruding as f64 > OCCLUSION * a.area().min(b.area()) as f64
+    intruding as f64 / a.area().min(b.area()).max(1) as f64
 }
 
 /// The convex hull of a mask's pixel corners, counter-clockwise in image coordinates.
@@ -141,18 +148,84 @@ fn in_hull(hull: &[(f64, f64)], p: (u32, u32)) -> bool {
     (0..n).all(|k| side(k) * first > 0.0)
 }
 
+/// How the match score weighs its terms. Each term is in [0, 1] except the cosine, in
+/// [-1, 1]; the score is their weighted mean. Measured with `dallebot eval selection` (README).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MatchWeights {
+    /// Cosine similarity of the embeddings.
+    pub embedding: f32,
+    /// Agreement of the nouns: 1 alike, 0 different, 0.5 when either is unknown.
+    pub noun: f32,
+    /// Ratio of the smaller to the larger linear size (square root of the area).
+    pub size: f32,
+    /// Agreement of elongation (minor over major spread): 1 - the difference.
+    pub shape: f32,
+}
+
+impl Default for MatchWeights {
+    fn default() -> Self {
+        MatchWeights {
+            embedding: 1.0,
+            noun: 0.0,
+            size: 0.0,
+            shape: 0.0,
+        }
+    }
+}
+
+/// What the score compares of one object, computed once.
+struct Traits<'a> {
+    seen: &'a Seen,
+    size: f32,
+    elongation: f32,
+}
+
+impl<'a> Traits<'a> {
+    fn of(seen: &'a Seen) -> Self {
+        let (_, major, minor) = seen.mask.principal_axes();
+        Traits {
+            seen,
+            size: (seen.mask.area() as f32).sqrt(),
+            elongation: if major > 0.0 {
+                (minor / major) as f32
+            } else {
+                1.0
+            },
+        }
+    }
+}
+
+/// The match score of a real and a generated object under `w`.
+fn match_score(r: &Traits, g: &Traits, w: &MatchWeights) -> f32 {
+    let mut total = w.embedding * cosine(&r.seen.embedding, &g.seen.embedding);
+    let unknown = crate::vocabulary::UNKNOWN;
+    if w.noun != 0.0 {
+        let (a, b) = (&r.seen.noun, &g.seen.noun);
+        let agree = if a == unknown || b == unknown {
+            0.5
+        } else {
+            (a == b) as u8 as f32
+        };
+        total += w.noun * agree;
+    }
+    if w.size != 0.0 {
+        let (a, b) = (r.size.max(1.0), g.size.max(1.0));
+        total += w.size * a.min(b) / a.max(b);
+    }
+    total += w.shape * (1.0 - (r.elongation - g.elongation).abs());
+    let sum = w.embedding + w.noun + w.size + w.shape;
+    if sum > 0.0 { total / sum } else { 0.0 }
+}
+
 /// Judges every candidate against the real objects and chooses the best.
-pub fn select(real: &[Seen], candidates: &[Vec<Seen>]) -> Selection {
+pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -> Selection {
     let mut verdicts = Vec::new();
+    let real_traits: Vec<Traits> = real.iter().map(Traits::of).collect();
     for (c, generated) in candidates.iter().enumerate() {
-        let similarity: Vec<Vec<f32>> = real
+        let traits: Vec<Traits> = generated.iter().map(Traits::of).collect();
+        let similarity: Vec<Vec<f32>> = real_traits
             .iter()
-            .map(|r| {
-                generated
-                    .iter()
-                    .map(|g| cosine(&r.embedding, &g.embedding))
-                    .collect()
-            })
+            .map(|r| traits.iter().map(|g| match_score(r, g, weights)).collect())
             .collect();
         let mut rejected = None;
         if generated.len() != real.len() {
@@ -323,7 +396,11 @@ mod tests {
         let missing = vec![seen(60, [0.0, 1.0])];
         let overlapping = vec![seen(60, [0.0, 1.0]), seen(65, [1.0, 0.0])];
         let worse = vec![seen(60, [1.0, 1.0]), seen(20, [1.0, 0.9])];
-        let s = select(&real, &[missing, overlapping, worse, good]);
+        let s = select(
+            &real,
+            &[missing, overlapping, worse, good],
+            &MatchWeights::default(),
+        );
         assert_eq!(
             s.verdicts[0].rejected,
             Some(Rejection::WrongCount {
@@ -347,6 +424,49 @@ mod tests {
             (x - cx).hypot(y - cy) < r && !bitten
         })
         .unwrap()
+    }
+
+    #[test]
+    fn nouns_sizes_and_shapes_weigh_in_when_asked() {
+        let mut fork = seen(0, [1.0, 0.0]);
+        fork.noun = "fork".into();
+        fork.mask = Mask::from_box(0, 0, 60, 8, |_, _| true);
+        let mut plate = seen(0, [0.9, 0.1]);
+        plate.noun = "plate".into();
+        plate.mask = Mask::from_box(0, 0, 50, 50, |_, _| true);
+        let mut twin = seen(0, [0.95, 0.05]);
+        twin.noun = "fork".into();
+        twin.mask = Mask::from_box(0, 0, 58, 8, |_, _| true);
+        let (f, p, t) = (Traits::of(&fork), Traits::of(&plate), Traits::of(&twin));
+        let cosine_only = MatchWeights::default();
+        assert_eq!(
+            match_score(&f, &t, &cosine_only),
+            cosine(&fork.embedding, &twin.embedding)
+        );
+        let all = MatchWeights {
+            embedding: 1.0,
+            noun: 1.0,
+            size: 1.0,
+            shape: 1.0,
+        };
+        // The cosine alone barely prefers the fork; nouns, size and shape decide.
+        let margin = |w: &MatchWeights| match_score(&f, &t, w) - match_score(&p, &t, w);
+        assert!(
+            margin(&all) > 3.0 * margin(&cosine_only),
+            "{} {}",
+            margin(&all),
+            margin(&cosine_only)
+        );
+        let mut unknown = plate.clone();
+        unknown.noun = crate::vocabulary::UNKNOWN.into();
+        let noun_only = MatchWeights {
+            embedding: 0.0,
+            noun: 1.0,
+            size: 0.0,
+            shape: 0.0,
+        };
+        assert_eq!(match_score(&Traits::of(&unknown), &t, &noun_only), 0.5);
+        assert_eq!(match_score(&p, &t, &noun_only), 0.0);
     }
 
     #[test]
@@ -375,7 +495,7 @@ mod tests {
         let mut right = seen(30, [0.1, 1.0]);
         left.mask = disc(50.0, 60.0, 30.0, None);
         right.mask = disc(110.0, 60.0, 30.5, Some((50.0, 60.0, 30.0)));
-        let s = select(&real, &[vec![left, right]]);
+        let s = select(&real, &[vec![left, right]], &MatchWeights::default());
         assert_eq!(s.verdicts[0].rejected, None);
         assert_eq!(s.chosen, Some(0));
     }
@@ -386,6 +506,7 @@ mod tests {
         let s = select(
             &real,
             &[vec![], vec![seen(0, [1.0, 0.0]), seen(50, [1.0, 0.0])]],
+            &MatchWeights::default(),
         );
         assert_eq!(s.chosen, None);
         assert!(s.verdicts.iter().all(|v| v.rejected.is_some()));

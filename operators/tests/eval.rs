@@ -26,8 +26,34 @@ fn selection_matches_real_to_generated_objects_and_rejects_every_broken_candidat
 
 #[test]
 fn pose_recovers_known_moves() {
-    let r = eval::evaluate_pose(2024, 60);
+    let r = eval::evaluate_pose(2024, 60, None);
     assert!(r.median_position_px <= 2.0, "{r:?}");
     assert!(r.median_rotation_deg <= 1.0, "{r:?}");
     assert!(r.cutlery_flips as f64 <= 0.02 * r.cutlery as f64, "{r:?}");
+}
+
+/// Twins recoloured with their light and dark parts swapped (a dark keyboard imagined
+/// white): the photometric loss flips many; the feature maps of the crops' edges do not.
+#[test]
+fn feature_maps_keep_inverted_twins_the_right_way_round() {
+    let judge = match dallebot_operators::nodes::flip_judge_for("features", "") {
+        Ok(j) => j,
+        Err(e) if std::env::var_os("DALLEBOT_REQUIRE_ONNX").is_none() => {
+            eprintln!("skipped: {e}");
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    };
+    let features = eval::evaluate_pose(2024, 100, judge.as_deref());
+    assert!(
+        features.inverted_flips as f64 <= 0.02 * features.pairs as f64,
+        "{features:?}"
+    );
+    assert_eq!(features.cutlery_flips, 0, "{features:?}");
+    assert!(features.median_rotation_deg <= 1.0, "{features:?}");
+    let photometric = eval::evaluate_pose(2024, 100, None);
+    assert!(
+        photometric.inverted_flips > 5 * features.inverted_flips.max(1),
+        "{photometric:?}"
+    );
 }

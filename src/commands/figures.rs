@@ -52,13 +52,17 @@ pub struct EvalArgs {
     /// photos: the ground-truth file of the photographs.
     #[arg(long, default_value = "tests/photos/truth.json", value_name = "FILE")]
     truth: PathBuf,
-    /// segmentation, photos: what finds the objects: `classical`, `onnx` (the detector's boxes, masks from
-    /// them) or `fused` (both).
+    /// segmentation, photos: what finds the objects: `classical`, `onnx` (the detector's
+    /// boxes, masks from them) or `fused` (both).
     #[arg(long, default_value = "classical")]
     segment: String,
     /// photos: what names them: `classical` or `onnx`.
     #[arg(long, default_value = "classical")]
     describe: String,
+    /// pose: what tells near-equal fits apart: `photometric` or `features` (MobileNetV2's
+    /// feature maps; needs ONNX Runtime).
+    #[arg(long, default_value = "photometric")]
+    flips: String,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -79,6 +83,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         seeds,
         json,
         segment,
+        flips,
         ..
     } = args;
     use dallebot_operators::eval;
@@ -104,7 +109,12 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         EvalWhat::Selection => {
             serde_json::to_value(eval::evaluate_selection(range, &mut progress))?
         }
-        EvalWhat::Pose => serde_json::to_value(eval::evaluate_pose(range.start, total as usize))?,
+        EvalWhat::Pose => {
+            let judge = dallebot_operators::nodes::flip_judge_for(&flips, "")
+                .map_err(|e| anyhow::anyhow!("--flips: {e}"))?;
+            let r = eval::evaluate_pose(range.start, total as usize, judge.as_deref());
+            serde_json::to_value(r)?
+        }
         EvalWhat::Photos => unreachable!("handled above"),
     };
     if show {

@@ -50,11 +50,12 @@ enum Perception {
 }
 
 /// The parameters of the learned perception, on the real image and on every candidate.
-const LEARNED: [&str; 4] = [
+const LEARNED: [&str; 5] = [
     "segment.backend=fused",
     "describe.backend=onnx",
     "select.segmenter=fused",
     "select.embedder=onnx",
+    "pose.flips=features",
 ];
 
 /// The overrides of the chosen perception, saying on stderr which it is and why.

@@ -7,7 +7,7 @@ use crate::messages::{
     CameraInfo, Candidates, Described, Prompted, Resample, Selected, frame_rgb, from_png, png,
 };
 use crate::segmenter::Segmenter;
-use crate::select;
+use crate::select::{self, MatchWeights};
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
@@ -169,6 +169,7 @@ struct SelectNode {
     history: Vec<String>,
     segmenter: Arc<dyn Segmenter>,
     describer: Arc<dyn Describer>,
+    weights: select::MatchWeights,
 }
 
 impl Operator for SelectNode {
@@ -207,7 +208,7 @@ impl Operator for SelectNode {
                 "the real objects' embeddings have {real} values and the candidates' {generated}: give `describe.backend` and `select.embedder` the same backend"
             )));
         }
-        let s = select::select(&d.objects, &generated);
+        let s = select::select(&d.objects, &generated, &self.weights);
         match s.chosen {
             Some(k) => ctx.send(
                 "selected",
@@ -248,6 +249,18 @@ impl Operator for SelectNode {
             }
         }
     }
+}
+
+/// A match-score weight: finite and not negative.
+fn weight(p: &dallebot_node::Params, name: &str) -> Result<f32, OperatorError> {
+    let w = p.f64(name)?;
+    if !(w.is_finite() && (0.0..=100.0).contains(&w)) {
+        return Err(param_err(
+            name,
+            format!("{w} is not a weight between 0 and 100"),
+        ));
+    }
+    Ok(w as f32)
 }
 
 pub(super) fn register(r: &mut Registry) {
@@ -302,6 +315,9 @@ pub(super) fn register(r: &mut Registry) {
             param("attempts", Int, Some("3"), "batches to try before giving up"),
             param("segmenter", Text, Some("classical"), "segmenter of the candidates, as `segment.backend`: `classical`, `onnx` or `fused`"),
             param("model", Text, Some(""), "as `segment.model`: the instance-segmentation model for `onnx`"),
+            param_from("noun_weight", Float, MatchWeights::default().noun, "weight of noun agreement in the match score (the embedding's cosine weighs 1)"),
+            param_from("size_weight", Float, MatchWeights::default().size, "weight of the size ratio in the match score"),
+            param_from("shape_weight", Float, MatchWeights::default().shape, "weight of elongation agreement in the match score"),
             param("embedder", Text, Some("classical"), "describer of the candidates' objects, as `describe.backend`: `classical` or `onnx`"),
             param("models", Text, Some(""), "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
@@ -312,6 +328,12 @@ pub(super) fn register(r: &mut Registry) {
                 history: Vec::new(),
                 segmenter: segmenter("segmenter", p.text("segmenter")?, models, p.text("model")?, Default::default())?,
                 describer: describer("embedder", p.text("embedder")?, models)?,
+                weights: MatchWeights {
+                    embedding: 1.0,
+                    noun: weight(p, "noun_weight")?,
+                    size: weight(p, "size_weight")?,
+                    shape: weight(p, "shape_weight")?,
+                },
             }))
         },
     });

@@ -162,3 +162,23 @@ pub fn segmenter_with(
         )),
     }
 }
+
+/// What tells near-equal pose fits apart: `photometric` (none: the pose estimate's own
+/// photometric loss) or `features` (MobileNetV2's feature maps, loaded once).
+pub fn flip_judge_for(
+    name: &str,
+    models: &str,
+) -> Result<Option<std::sync::Arc<dyn crate::pose::FlipJudge>>, String> {
+    match name {
+        "photometric" => Ok(None),
+        "features" => {
+            let models = open_models(models)?;
+            let j = crate::learned::FeatureJudge::load(&models, Default::default())
+                .map_err(|e| e.to_string())?;
+            Ok(Some(std::sync::Arc::new(j)))
+        }
+        other => Err(format!(
+            "`{other}` is not a way to tell flips apart; use `photometric` or `features`"
+        )),
+    }
+}

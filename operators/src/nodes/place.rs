@@ -15,7 +15,10 @@ use dallebot_node::{
 use dallebot_shm::frame::Frame;
 use dallebot_types::{Mask, PixelPoint, Plan, PlanObject, PlanStep, Pose3, wrap_angle};
 
-struct PoseNode(pose::Params);
+struct PoseNode {
+    params: pose::Params,
+    judge: Option<std::sync::Arc<dyn pose::FlipJudge>>,
+}
 
 impl Operator for PoseNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -28,7 +31,11 @@ impl Operator for PoseNode {
             .iter()
             .zip(&s.matches)
             .map(|(o, m)| {
-                m.map(|j| pose::estimate(&rgb, &o.mask, &goal, &s.goal_objects[j].mask, &self.0))
+                m.map(|j| {
+                    let twin = &s.goal_objects[j].mask;
+                    let judge = self.judge.as_deref();
+                    pose::estimate_judged(&rgb, &o.mask, &goal, twin, &self.params, judge)
+                })
             })
             .collect();
         ctx.send("transforms", &Transforms { transforms })
@@ -296,23 +303,30 @@ pub(super) fn register(r: &mut Registry) {
     r
     .register(OperatorSpec {
         name: "pose",
-        summary: "per object: rescale, multi-start ICP, photometric choice among symmetric fits",
+        summary: "per object: rescale, multi-start ICP, feature-map or photometric choice among symmetric fits",
         inputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Frame>("rgb"), PortSpec::of::<Described>("described")],
         outputs: vec![PortSpec::of::<Transforms>("transforms")],
         params: vec![
             param_from("starts", Int, pose::Params::default().starts, "ICP starting angles spread over the full turn"),
             param_from("trim", Float, pose::Params::default().trim, "share of ICP correspondences kept (the rest are outliers)"),
+            param("flips", Text, Some("photometric"), "what tells near-equal fits (a knife either way round) apart: `photometric` or `features` (MobileNetV2's feature maps of the crops' edges; needs ONNX Runtime)"),
+            param("models", Text, Some(""), "models folder for `features` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
         build: |p| {
             let trim = p.f64("trim")?;
             if !(0.1..=1.0).contains(&trim) {
                 return Err(param_err("trim", "must be between 0.1 and 1"));
             }
-            Ok(Box::new(PoseNode(pose::Params {
-                starts: p.i64("starts")?.clamp(1, 64) as usize,
-                trim,
-                ..pose::Params::default()
-            })))
+            let judge = super::flip_judge_for(p.text("flips")?, p.text("models")?)
+                .map_err(|e| param_err("flips", e))?;
+            Ok(Box::new(PoseNode {
+                params: pose::Params {
+                    starts: p.i64("starts")?.clamp(1, 64) as usize,
+                    trim,
+                    ..pose::Params::default()
+                },
+                judge,
+            }))
         },
     })
     .register(OperatorSpec {

@@ -91,6 +91,12 @@ impl Class {
         )
     }
 
+    /// Whether a half turn leaves the object looking the same (a basket's woven rectangle):
+    /// its orientation is defined only up to a half turn.
+    pub fn half_turn_symmetric(self) -> bool {
+        matches!(self, Class::Basket)
+    }
+
     /// Whether any rotation leaves the object looking the same (so orientation is moot).
     pub fn round(self) -> bool {
         matches!(
