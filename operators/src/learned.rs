@@ -70,7 +70,7 @@ impl FeatureJudge {
 
 /// Mean over grid cells of 1 - cosine between two channel-major feature maps.
 pub fn feature_distance(a: &[f32], b: &[f32], cells: usize) -> Option<f64> {
-    if cells == 0 || a.len() != b.len() || a.len() % cells != 0 {
+    if cells == 0 || a.len() != b.len() || !a.len().is_multiple_of(cells) {
         return None;
     }
     let channels = a.len() / cells;
