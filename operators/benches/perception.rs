@@ -15,7 +15,10 @@ use std::time::{Duration, Instant};
 fn perceive(s: &dyn Segmenter, d: &dyn Describer, img: &image::RgbImage) -> usize {
     let seg = s.segment(img).expect("segmentation");
     for o in &seg.objects {
-        black_box(d.describe(img, &o.mask).expect("description"));
+        black_box(
+            d.describe_hinted(img, &o.mask, o.hint.as_ref())
+                .expect("description"),
+        );
     }
     seg.objects.len()
 }

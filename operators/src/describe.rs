@@ -30,6 +30,18 @@ pub struct Description {
 /// learned one in [`crate::learned`]. Shared between the threads that analyse candidates.
 pub trait Describer: Send + Sync {
     fn describe(&self, image: &RgbImage, mask: &Mask) -> Result<Description, DescribeError>;
+
+    /// [`Describer::describe`] with what a detector said of the object, for describers
+    /// that weigh it (the learned one names a fork, which ImageNet has no class for).
+    fn describe_hinted(
+        &self,
+        image: &RgbImage,
+        mask: &Mask,
+        hint: Option<&crate::segment::Hint>,
+    ) -> Result<Description, DescribeError> {
+        let _ = hint;
+        self.describe(image, mask)
+    }
 }
 
 /// Why an object could not be described.

@@ -134,6 +134,70 @@ impl MobileNet {
     }
 }
 
+/// CLIP's image statistics, which its image encoders are trained with.
+const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
+const CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_6, 0.275_777_1];
+
+/// A user's image encoder (a CLIP ViT or ResNet image tower exported to ONNX), named by its
+/// manifest entry, whose embedding replaces MobileNetV2's in matching. Its contract: one f32
+/// input `[1, 3, S, S]` (S fixed in the manifest, or open for 224), RGB normalised by CLIP's
+/// mean and deviation; one f32 output `[1, D]`, the image embedding.
+#[derive(Debug)]
+pub struct ImageEncoder {
+    model: Model,
+    side: u32,
+    input: Vec<f32>,
+}
+
+impl ImageEncoder {
+    pub fn load(models: &Models, name: &str, threads: Threads) -> Result<Self, OnnxError> {
+        let model = Model::load(models, name, threads)?;
+        let contract = |what: String| OnnxError::Contract {
+            name: model.entry.name.clone(),
+            path: model.path.clone(),
+            what,
+        };
+        let input = &model.entry.inputs[0].shape;
+        if input.len() != 4 || input[1] != Some(3) || input[2] != input[3] {
+            return Err(contract(format!(
+                "its input has shape {input:?}; an image encoder takes [1, 3, S, S]"
+            )));
+        }
+        let outputs: Vec<usize> = model.entry.outputs.iter().map(|o| o.shape.len()).collect();
+        if outputs != [2] {
+            return Err(contract(format!(
+                "it gives outputs of ranks {outputs:?}; an image encoder gives one embedding [1, D]"
+            )));
+        }
+        let side = input[2].filter(|s| *s > 0).map_or(SIDE, |s| s as u32);
+        Ok(ImageEncoder {
+            model,
+            side,
+            input: Vec::new(),
+        })
+    }
+
+    /// The unit-length embedding of a crop.
+    pub fn encode(&mut self, crop: &RgbImage) -> Result<Vec<f32>, OnnxError> {
+        let s = self.side;
+        planar_input(
+            crop,
+            (s, s),
+            [0, 1, 2],
+            1.0 / 255.0,
+            CLIP_MEAN,
+            CLIP_STD,
+            &mut self.input,
+        );
+        let shape = [1, 3, s as usize, s as usize];
+        self.model.run(&self.input, &shape, |out| {
+            let mut e = out[0].1.to_vec();
+            crate::describe::normalise(&mut e);
+            e
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

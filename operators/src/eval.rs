@@ -3,12 +3,11 @@
 //! and how well pose estimation recovers known moves. `dallebot eval` prints these figures
 //! and the integration tests hold them to the acceptance thresholds.
 
-use crate::describe::Classical;
 use crate::imagine::{Imaginer, Procedural, Request};
 use crate::pose;
 use crate::prompt::{MaskParams, Region, inpaint_mask};
-use crate::segment::{self, Segmentation};
-use crate::segmenter::{self, SegmentError, Segmenter};
+use crate::segment::Segmentation;
+use crate::segmenter::{SegmentError, Segmenter};
 use crate::select::{self, Seen};
 use dallebot_scene::instance::{Instance, Style};
 use dallebot_scene::synth::{self, Options};
@@ -145,25 +144,42 @@ pub fn default_stationary() -> Vec<String> {
         .collect()
 }
 
+/// What the front half of the pipeline is evaluated with.
+#[derive(Clone, Copy)]
+pub struct SelectionSetup<'a> {
+    pub perception: select::Perception<'a>,
+    pub weights: select::MatchWeights,
+}
+
+/// The real objects, the candidates' objects, the candidates and the selection of one scene.
+pub type SelectionRun = (
+    Vec<Seen>,
+    Vec<Vec<Seen>>,
+    Vec<crate::imagine::Candidate>,
+    select::Selection,
+);
+
 /// The whole front half of the pipeline on one synthetic scene: segment and describe the
-/// initial image, imagine `count` candidates, and select. Returns the real objects, the
-/// candidates' objects, the candidates and the selection.
+/// initial image, imagine `count` candidates, and select, with `setup`'s perception on both
+/// sides. The generator draws the scene's true classes (it is the test's, and knows them),
+/// so that a describer whose nouns are not the synthesiser's is evaluated too.
 pub fn run_selection(
     scene: &Scene,
     view: &Rendered,
     count: usize,
     rng: &mut dyn rand::RngCore,
-) -> (
-    Vec<Seen>,
-    Vec<Vec<Seen>>,
-    Vec<crate::imagine::Candidate>,
-    select::Selection,
-) {
-    let seg = segment::segment(&view.rgb, &segment::Params::default());
-    let masks: Vec<Mask> = seg.objects.iter().map(|o| o.mask.clone()).collect();
+    setup: &SelectionSetup,
+) -> Result<SelectionRun, select::PerceptionError> {
+    let seg = setup.perception.segmenter.segment(&view.rgb)?;
+    let objects: Vec<_> = seg
+        .objects
+        .iter()
+        .map(|o| (o.mask.clone(), o.hint.clone()))
+        .collect();
     let stays = default_stationary();
-    let real = select::seen_objects(&Classical, &view.rgb, &masks, &stays)
-        .expect("the classical describer does not fail");
+    let real = select::seen_objects(setup.perception.describer, &view.rgb, &objects, &stays)?;
+    let truth = truth_masks(view);
+    let classes: Vec<Option<Class>> = real.iter().map(|s| truth_class(scene, &truth, s)).collect();
     let (w, h) = view.rgb.dimensions();
     let regions: Vec<Region> = real
         .iter()
@@ -175,13 +191,15 @@ pub fn run_selection(
     let mask = inpaint_mask(w, h, &seg.table, &regions, &MaskParams::default());
     let movable: Vec<Class> = real
         .iter()
-        .filter(|s| s.movable)
-        .filter_map(|s| Class::from_noun(&s.noun))
+        .zip(&classes)
+        .filter(|(s, _)| s.movable)
+        .filter_map(|(_, c)| *c)
         .collect();
     let stationary: Vec<(Class, &Mask)> = real
         .iter()
-        .filter(|s| !s.movable)
-        .filter_map(|s| Class::from_noun(&s.noun).map(|c| (c, &s.mask)))
+        .zip(&classes)
+        .filter(|(s, _)| !s.movable)
+        .filter_map(|(s, c)| c.map(|c| (c, &s.mask)))
         .collect();
     let movable_masks: Vec<&Mask> = real.iter().filter(|s| s.movable).map(|s| &s.mask).collect();
     let nouns: Vec<String> = real.iter().map(|s| s.noun.clone()).collect();
@@ -199,27 +217,25 @@ pub fn run_selection(
     let candidates = Procedural::default().imagine(&req, rng);
     let kept: Vec<&Mask> = stationary.iter().map(|(_, m)| *m).collect();
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
-    let perception = select::Perception {
-        segmenter: &segmenter::Classical(segment::Params::default()),
-        describer: &Classical,
-    };
-    let generated = select::candidates_objects(perception, &images, &view.rgb, &kept, &stays)
-        .expect("the classical segmenter and describer do not fail");
-    let selection = select::select(&real, &generated, &select::MatchWeights::default());
-    (real, generated, candidates, selection)
+    let generated =
+        select::candidates_objects(setup.perception, &images, &view.rgb, &kept, &stays)?;
+    let selection = select::select(&real, &generated, &setup.weights);
+    Ok((real, generated, candidates, selection))
 }
 
 /// Runs selection on the scenes of `seeds` and scores the matches by class.
 pub fn evaluate_selection(
     seeds: impl IntoIterator<Item = u64>,
+    setup: &SelectionSetup,
     progress: &mut dyn FnMut(usize),
-) -> SelectionReport {
+) -> Result<SelectionReport, select::PerceptionError> {
     let mut r = SelectionReport::default();
     for seed in seeds {
         let scene = synth::random_scene(seed, &Options::default());
         let view = dallebot_scene::render(&scene);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xC0FFEE);
-        let (real, generated, candidates, selection) = run_selection(&scene, &view, 4, &mut rng);
+        let (real, generated, candidates, selection) =
+            run_selection(&scene, &view, 4, &mut rng, setup)?;
         for (k, (c, v)) in candidates.iter().zip(&selection.verdicts).enumerate() {
             if let Some(defect) = &c.injected_failure {
                 r.broken += 1;
@@ -278,7 +294,7 @@ pub fn evaluate_selection(
         r.scenes += 1;
         progress(r.scenes);
     }
-    r
+    Ok(r)
 }
 
 /// The class of the scene's object that `s` overlaps most.

@@ -3,9 +3,11 @@
 //! one, so that real and generated objects are described alike.
 
 use crate::describe::{DescribeError, Describer, Description};
-use crate::embed::MobileNet;
+use crate::detect::COCO;
+use crate::embed::{ImageEncoder, MobileNet};
 use crate::models::Models;
 use crate::onnx::{OnnxError, Threads};
+use crate::segment::Hint;
 use crate::vocabulary::{self, Evidence, NounParams};
 use dallebot_types::Mask;
 use image::RgbImage;
@@ -18,6 +20,8 @@ pub const MARGIN: f64 = 0.1;
 pub struct LearnedDescriber {
     // One session, shared by the threads that analyse candidates.
     net: Mutex<MobileNet>,
+    /// A user's image encoder, whose embedding replaces MobileNetV2's.
+    encoder: Option<Mutex<ImageEncoder>>,
     nouns: NounParams,
 }
 
@@ -25,28 +29,55 @@ impl LearnedDescriber {
     pub fn load(models: &Models, threads: Threads, nouns: NounParams) -> Result<Self, OnnxError> {
         Ok(LearnedDescriber {
             net: Mutex::new(MobileNet::load(models, threads)?),
+            encoder: None,
             nouns,
         })
+    }
+
+    /// With the image encoder `name` of `models` giving the embeddings.
+    pub fn with_encoder(
+        mut self,
+        models: &Models,
+        name: &str,
+        threads: Threads,
+    ) -> Result<Self, OnnxError> {
+        self.encoder = Some(Mutex::new(ImageEncoder::load(models, name, threads)?));
+        Ok(self)
     }
 }
 
 impl Describer for LearnedDescriber {
     fn describe(&self, image: &RgbImage, mask: &Mask) -> Result<Description, DescribeError> {
+        self.describe_hinted(image, mask, None)
+    }
+
+    fn describe_hinted(
+        &self,
+        image: &RgbImage,
+        mask: &Mask,
+        hint: Option<&Hint>,
+    ) -> Result<Description, DescribeError> {
         let crop = crop_around(image, mask, MARGIN);
         let mut net = self.net.lock().unwrap_or_else(|p| p.into_inner());
         let a = net.analyse(&crop)?;
+        let coco = hint.and_then(|h| Some((COCO.iter().position(|c| *c == h.class)?, h.score)));
         let evidence = Evidence {
             logits: &a.logits,
             imagenet: &net.class_names,
-            coco: None,
+            coco,
             mask: Some(mask),
         };
         let (noun, confidence) = vocabulary::noun(&evidence, &self.nouns);
+        drop(net);
+        let embedding = match &self.encoder {
+            Some(e) => e.lock().unwrap_or_else(|p| p.into_inner()).encode(&crop)?,
+            None => a.embedding,
+        };
         Ok(Description {
             caption: format!("{noun} on a table"),
             noun,
             confidence,
-            embedding: a.embedding,
+            embedding,
         })
     }
 }

@@ -34,6 +34,8 @@ pub struct Objects {
     pub table: Mask,
     pub masks: Vec<Mask>,
     pub confidence: Vec<f32>,
+    /// What the detector said of each object (none for the classical segmenter).
+    pub hints: Vec<Option<crate::segment::Hint>>,
 }
 
 /// The object-level representation of the initial scene [III-B].

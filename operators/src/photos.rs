@@ -98,6 +98,8 @@ pub struct PhotoScore {
     pub false_objects: usize,
     /// Found objects whose noun is the truth's.
     pub nouns_right: usize,
+    /// Every found object's (true noun, given noun).
+    pub named: Vec<(String, String)>,
 }
 
 /// Matches found objects (box and noun) to the truth one to one, best IoU first, and counts.
@@ -126,6 +128,7 @@ pub fn score(file: &str, truth: &[TruthObject], found: &[(Box4, String)]) -> Pho
         found_used[j] = true;
         s.found += 1;
         s.nouns_right += (found[j].1 == truth[i].noun) as usize;
+        s.named.push((truth[i].noun.clone(), found[j].1.clone()));
     }
     s.false_objects = found_used.iter().filter(|u| !**u).count();
     s
@@ -196,9 +199,10 @@ pub fn evaluate(
         }
         let seg = segmenter.segment(&img).map_err(|e| fail(e.to_string()))?;
         let mut found = Vec::with_capacity(seg.objects.len());
-        for m in seg.objects.iter().map(|o| &o.mask) {
+        for o in &seg.objects {
+            let m = &o.mask;
             let noun = describer
-                .describe(&img, m)
+                .describe_hinted(&img, m, o.hint.as_ref())
                 .map_err(|e| fail(e.to_string()))?
                 .noun;
             let (x0, y0, x1, y1) = m.bbox();

@@ -57,9 +57,17 @@ pub struct Segment {
     /// In [0, 1]: how clearly the object stands out from the table (or the detector's
     /// score).
     pub confidence: f32,
-    /// The detector's class for it and that class's score, when a detector proposed it.
+    /// What the detector said of it, when a detector proposed it.
     #[serde(default)]
-    pub hint: Option<(String, f32)>,
+    pub hint: Option<Hint>,
+}
+
+/// What a detector said of an object: its class (COCO's name) and that class's score. Only
+/// a hint: the detector's classes are often wrong on a table (plates as "toilet").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Hint {
+    pub class: String,
+    pub score: f32,
 }
 
 /// The objects of an image, largest first, and the table region (the image without any
@@ -597,7 +605,7 @@ pub fn split_kept(
     initial: &RgbImage,
     kept: &[&Mask],
     min_area: u32,
-) -> Vec<Mask> {
+) -> Vec<(Mask, Option<Hint>)> {
     let (w, h) = (seg.width, seg.height);
     let mut out = Vec::new();
     let mut taken = vec![false; kept.len()];
@@ -606,7 +614,7 @@ pub fn split_kept(
             .filter(|&k| s.mask.overlap(kept[k]) * 2 > kept[k].area())
             .collect();
         if covered.is_empty() {
-            out.push(s.mask.clone());
+            out.push((s.mask.clone(), s.hint.clone()));
             continue;
         }
         let changed: Vec<bool> = (0..w * h)
@@ -628,13 +636,13 @@ pub fn split_kept(
                 && let Some(m) =
                     Mask::from_fn(w, h, |u, v| labels[(v * w + u) as usize] as usize == l)
             {
-                out.push(m);
+                out.push((m, None));
             }
         }
         for k in covered {
             if !taken[k] {
                 taken[k] = true;
-                out.push(kept[k].clone());
+                out.push((kept[k].clone(), None));
             }
         }
     }

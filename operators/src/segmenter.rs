@@ -13,7 +13,7 @@ use crate::boxmask::{BoxMaskParams, box_mask};
 use crate::detect::{COCO, DetectParams, Detection, NanoDet};
 use crate::models::Models;
 use crate::onnx::{OnnxError, Threads};
-use crate::segment::{self, Segment, Segmentation};
+use crate::segment::{self, Hint, Segment, Segmentation};
 use dallebot_types::Mask;
 use image::RgbImage;
 use std::sync::Mutex;
@@ -66,7 +66,7 @@ impl Default for FuseParams {
             confirm_iou: 0.5,
             part_inside: 0.7,
             split_cover: 0.6,
-            keep_unconfirmed: 0.6,
+            keep_unconfirmed: 0.75,
             max_shared: 0.5,
         }
     }
@@ -147,11 +147,14 @@ fn det_box(d: &Detection) -> [f32; 4] {
     [d.x0, d.y0, d.x1, d.y1]
 }
 
-fn hint(d: &Detection) -> Option<(String, f32)> {
-    COCO.get(d.class).map(|c| (c.to_string(), d.score))
+fn hint(d: &Detection) -> Option<Hint> {
+    COCO.get(d.class).map(|c| Hint {
+        class: c.to_string(),
+        score: d.score,
+    })
 }
 
-fn segment_of(mask: Mask, confidence: f32, hint: Option<(String, f32)>) -> Segment {
+fn segment_of(mask: Mask, confidence: f32, hint: Option<Hint>) -> Segment {
     Segment {
         area: mask.area(),
         mask,
@@ -416,7 +419,10 @@ mod tests {
             &strict,
         );
         assert_eq!(fused.len(), 1, "only the confirmed square stays");
-        assert_eq!(fused[0].hint.as_ref().map(|h| h.0.as_str()), Some("apple"));
+        assert_eq!(
+            fused[0].hint.as_ref().map(|h| h.class.as_str()),
+            Some("apple")
+        );
         assert_eq!(fused[0].area, 1600);
     }
 }

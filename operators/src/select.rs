@@ -5,7 +5,7 @@
 //! with the best total score. Every decision is part of the result.
 
 use crate::describe::{DescribeError, Describer, cosine};
-use crate::segment;
+use crate::segment::{self, Hint};
 use crate::segmenter::{SegmentError, Segmenter};
 use dallebot_types::Mask;
 use image::RgbImage;
@@ -149,14 +149,19 @@ fn in_hull(hull: &[(f64, f64)], p: (u32, u32)) -> bool {
 }
 
 /// How the match score weighs its terms. Each term is in [0, 1] except the cosine, in
-/// [-1, 1]; the score is their weighted mean. Measured with `dallebot eval selection` (README).
+/// [-1, 1]; the score is their weighted mean. The defaults were measured with `dallebot eval
+/// selection` (README): with MobileNetV2's embeddings on 40 synthetic scenes the cosine alone
+/// matched 118 of 126 objects to their twin's class, with the nouns 122, with the nouns,
+/// sizes and shapes 124; the classical describer stays at 334 of 334 on 100 scenes.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MatchWeights {
     /// Cosine similarity of the embeddings.
     pub embedding: f32,
     /// Agreement of the nouns: 1 alike, 0 different, 0.5 when either is unknown.
     pub noun: f32,
-    /// Ratio of the smaller to the larger linear size (square root of the area).
+    /// Ratio of the smaller to the larger linear size (square root of the area), the
+    /// candidate's overall scale taken out (a generator draws the whole scene larger or
+    /// smaller; the layout corrects that, and it says nothing of which object is which).
     pub size: f32,
     /// Agreement of elongation (minor over major spread): 1 - the difference.
     pub shape: f32,
@@ -166,9 +171,9 @@ impl Default for MatchWeights {
     fn default() -> Self {
         MatchWeights {
             embedding: 1.0,
-            noun: 0.0,
-            size: 0.0,
-            shape: 0.0,
+            noun: 0.5,
+            size: 0.25,
+            shape: 0.25,
         }
     }
 }
@@ -195,8 +200,20 @@ impl<'a> Traits<'a> {
     }
 }
 
-/// The match score of a real and a generated object under `w`.
-fn match_score(r: &Traits, g: &Traits, w: &MatchWeights) -> f32 {
+/// The linear scale of a candidate's objects against the real ones, from their total areas.
+fn overall_scale(real: &[Traits], generated: &[Traits]) -> f32 {
+    let total = |t: &[Traits]| t.iter().map(|o| o.size * o.size).sum::<f32>();
+    let (r, g) = (total(real), total(generated));
+    if r > 0.0 && g > 0.0 {
+        (g / r).sqrt()
+    } else {
+        1.0
+    }
+}
+
+/// The match score of a real and a generated object under `w`, the candidate being drawn at
+/// `scale` of the real scene.
+fn match_score(r: &Traits, g: &Traits, scale: f32, w: &MatchWeights) -> f32 {
     let mut total = w.embedding * cosine(&r.seen.embedding, &g.seen.embedding);
     let unknown = crate::vocabulary::UNKNOWN;
     if w.noun != 0.0 {
@@ -209,7 +226,7 @@ fn match_score(r: &Traits, g: &Traits, w: &MatchWeights) -> f32 {
         total += w.noun * agree;
     }
     if w.size != 0.0 {
-        let (a, b) = (r.size.max(1.0), g.size.max(1.0));
+        let (a, b) = ((r.size * scale).max(1.0), g.size.max(1.0));
         total += w.size * a.min(b) / a.max(b);
     }
     total += w.shape * (1.0 - (r.elongation - g.elongation).abs());
@@ -223,9 +240,15 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -
     let real_traits: Vec<Traits> = real.iter().map(Traits::of).collect();
     for (c, generated) in candidates.iter().enumerate() {
         let traits: Vec<Traits> = generated.iter().map(Traits::of).collect();
+        let scale = overall_scale(&real_traits, &traits);
         let similarity: Vec<Vec<f32>> = real_traits
             .iter()
-            .map(|r| traits.iter().map(|g| match_score(r, g, weights)).collect())
+            .map(|r| {
+                traits
+                    .iter()
+                    .map(|g| match_score(r, g, scale, weights))
+                    .collect()
+            })
             .collect();
         let mut rejected = None;
         if generated.len() != real.len() {
@@ -287,13 +310,13 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -
 pub fn seen_objects(
     describer: &dyn Describer,
     img: &RgbImage,
-    masks: &[Mask],
+    objects: &[(Mask, Option<Hint>)],
     stationary: &[String],
 ) -> Result<Vec<Seen>, DescribeError> {
-    masks
+    objects
         .iter()
-        .map(|m| {
-            let desc = describer.describe(img, m)?;
+        .map(|(m, hint)| {
+            let desc = describer.describe_hinted(img, m, hint.as_ref())?;
             let movable = !stationary.contains(&desc.noun);
             Ok(Seen {
                 mask: m.clone(),
@@ -332,11 +355,11 @@ pub fn candidate_objects(
 ) -> Result<Vec<Seen>, PerceptionError> {
     let seg = perception.segmenter.segment(image)?;
     let min_area = segment::Params::default().min_area;
-    let masks = segment::split_kept(&seg, image, initial, kept, min_area);
+    let objects = segment::split_kept(&seg, image, initial, kept, min_area);
     Ok(seen_objects(
         perception.describer,
         image,
-        &masks,
+        &objects,
         stationary,
     )?)
 }
@@ -438,9 +461,14 @@ mod tests {
         twin.noun = "fork".into();
         twin.mask = Mask::from_box(0, 0, 58, 8, |_, _| true);
         let (f, p, t) = (Traits::of(&fork), Traits::of(&plate), Traits::of(&twin));
-        let cosine_only = MatchWeights::default();
+        let cosine_only = MatchWeights {
+            embedding: 1.0,
+            noun: 0.0,
+            size: 0.0,
+            shape: 0.0,
+        };
         assert_eq!(
-            match_score(&f, &t, &cosine_only),
+            match_score(&f, &t, 1.0, &cosine_only),
             cosine(&fork.embedding, &twin.embedding)
         );
         let all = MatchWeights {
@@ -450,7 +478,7 @@ mod tests {
             shape: 1.0,
         };
         // The cosine alone barely prefers the fork; nouns, size and shape decide.
-        let margin = |w: &MatchWeights| match_score(&f, &t, w) - match_score(&p, &t, w);
+        let margin = |w: &MatchWeights| match_score(&f, &t, 1.0, w) - match_score(&p, &t, 1.0, w);
         assert!(
             margin(&all) > 3.0 * margin(&cosine_only),
             "{} {}",
@@ -465,8 +493,24 @@ mod tests {
             size: 0.0,
             shape: 0.0,
         };
-        assert_eq!(match_score(&Traits::of(&unknown), &t, &noun_only), 0.5);
-        assert_eq!(match_score(&p, &t, &noun_only), 0.0);
+        assert_eq!(match_score(&Traits::of(&unknown), &t, 1.0, &noun_only), 0.5);
+        assert_eq!(match_score(&p, &t, 1.0, &noun_only), 0.0);
+    }
+
+    #[test]
+    fn a_candidate_drawn_smaller_scores_as_one_drawn_at_the_real_size() {
+        let at = |x: u32, side: u32, emb: [f32; 2]| {
+            let mut s = seen(x, emb);
+            s.mask = Mask::from_box(x, 10, side, side / 2, |_, _| true);
+            s
+        };
+        let real = vec![at(0, 40, [1.0, 0.0]), at(60, 20, [0.0, 1.0])];
+        let same = vec![at(100, 40, [1.0, 0.0]), at(160, 20, [0.0, 1.0])];
+        let smaller = vec![at(100, 30, [1.0, 0.0]), at(160, 15, [0.0, 1.0])];
+        let s = select(&real, &[same, smaller], &MatchWeights::default());
+        let (a, b) = (s.verdicts[0].score, s.verdicts[1].score);
+        assert!((a - b).abs() < 0.01, "{a} {b}");
+        assert_eq!(s.verdicts[1].matches, vec![Some(0), Some(1)]);
     }
 
     #[test]

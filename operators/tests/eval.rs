@@ -14,7 +14,15 @@ fn segmentation_finds_the_objects_of_a_hundred_unseen_scenes() {
 
 #[test]
 fn selection_matches_real_to_generated_objects_and_rejects_every_broken_candidate() {
-    let r = eval::evaluate_selection(1000..1100, &mut |_| {});
+    let segmenter = dallebot_operators::segmenter::Classical(Default::default());
+    let setup = eval::SelectionSetup {
+        perception: dallebot_operators::select::Perception {
+            segmenter: &segmenter,
+            describer: &dallebot_operators::describe::Classical,
+        },
+        weights: Default::default(),
+    };
+    let r = eval::evaluate_selection(1000..1100, &setup, &mut |_| {}).unwrap();
     assert_eq!(r.scenes, 100);
     assert!(r.accuracy() >= 0.99, "{r:?}");
     assert!(

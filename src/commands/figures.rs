@@ -52,13 +52,16 @@ pub struct EvalArgs {
     /// photos: the ground-truth file of the photographs.
     #[arg(long, default_value = "tests/photos/truth.json", value_name = "FILE")]
     truth: PathBuf,
-    /// segmentation, photos: what finds the objects: `classical`, `onnx` (the detector's
+    /// segmentation, selection, photos: what finds the objects: `classical`, `onnx` (the detector's
     /// boxes, masks from them) or `fused` (both).
     #[arg(long, default_value = "classical")]
     segment: String,
-    /// photos: what names them: `classical` or `onnx`.
+    /// selection, photos: what names them: `classical` or `onnx`.
     #[arg(long, default_value = "classical")]
     describe: String,
+    /// selection: the match score's weights of embedding, noun, size and shape.
+    #[arg(long, default_value = "1,0.5,0.25,0.25", value_name = "E,N,S,SH")]
+    weights: String,
     /// pose: what tells near-equal fits apart: `photometric` or `features` (MobileNetV2's
     /// feature maps; needs ONNX Runtime).
     #[arg(long, default_value = "photometric")]
@@ -83,7 +86,9 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         seeds,
         json,
         segment,
+        describe,
         flips,
+        weights,
         ..
     } = args;
     use dallebot_operators::eval;
@@ -107,7 +112,18 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             serde_json::to_value(r)?
         }
         EvalWhat::Selection => {
-            serde_json::to_value(eval::evaluate_selection(range, &mut progress))?
+            let segmenter = dallebot_operators::nodes::segmenter_for(&segment, "")
+                .map_err(|e| anyhow::anyhow!("--segment: {e}"))?;
+            let describer = dallebot_operators::nodes::describer_for(&describe, "")
+                .map_err(|e| anyhow::anyhow!("--describe: {e}"))?;
+            let setup = eval::SelectionSetup {
+                perception: dallebot_operators::select::Perception {
+                    segmenter: segmenter.as_ref(),
+                    describer: describer.as_ref(),
+                },
+                weights: match_weights(&weights)?,
+            };
+            serde_json::to_value(eval::evaluate_selection(range, &setup, &mut progress)?)?
         }
         EvalWhat::Pose => {
             let judge = dallebot_operators::nodes::flip_judge_for(&flips, "")
@@ -126,6 +142,29 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         print!("{}", eval_text(&report));
     }
     Ok(())
+}
+
+/// `--weights E,N,S,SH` as match weights.
+fn match_weights(text: &str) -> Result<dallebot_operators::select::MatchWeights> {
+    let w: Vec<f32> = text
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f32>()
+                .ok()
+                .filter(|w| w.is_finite() && *w >= 0.0)
+        })
+        .collect::<Option<_>>()
+        .filter(|w: &Vec<f32>| w.len() == 4)
+        .with_context(|| {
+            format!("--weights {text}: expected four weights E,N,S,SH, each 0 or more")
+        })?;
+    Ok(dallebot_operators::select::MatchWeights {
+        embedding: w[0],
+        noun: w[1],
+        size: w[2],
+        shape: w[3],
+    })
 }
 
 /// `dallebot eval photos`: found objects, false objects and nouns per photo and in all.

@@ -319,6 +319,7 @@ pub(super) fn register(r: &mut Registry) {
             param_from("size_weight", Float, MatchWeights::default().size, "weight of the size ratio in the match score"),
             param_from("shape_weight", Float, MatchWeights::default().shape, "weight of elongation agreement in the match score"),
             param("embedder", Text, Some("classical"), "describer of the candidates' objects, as `describe.backend`: `classical` or `onnx`"),
+            param("encoder", Text, Some(""), "as `describe.encoder`: the image encoder whose embedding replaces MobileNetV2's"),
             param("models", Text, Some(""), "models folder for `onnx` and `fused` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
         build: |p| {
@@ -327,7 +328,7 @@ pub(super) fn register(r: &mut Registry) {
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
                 segmenter: segmenter("segmenter", p.text("segmenter")?, models, p.text("model")?, Default::default())?,
-                describer: describer("embedder", p.text("embedder")?, models)?,
+                describer: describer("embedder", p.text("embedder")?, models, p.text("encoder")?)?,
                 weights: MatchWeights {
                     embedding: 1.0,
                     noun: weight(p, "noun_weight")?,

@@ -77,8 +77,9 @@ fn describer(
     param: &str,
     backend: &str,
     models: &str,
+    encoder: &str,
 ) -> Result<std::sync::Arc<dyn crate::describe::Describer>, OperatorError> {
-    describer_for(backend, models).map_err(|e| param_err(param, e))
+    describer_with(backend, models, encoder).map_err(|e| param_err(param, e))
 }
 
 /// The segmenter a node's `param` names (see [`segmenter_with`]).
@@ -98,13 +99,31 @@ pub fn describer_for(
     backend: &str,
     models: &str,
 ) -> Result<std::sync::Arc<dyn crate::describe::Describer>, String> {
+    describer_with(backend, models, "")
+}
+
+/// [`describer_for`], with the image encoder `encoder` of the manifest (a CLIP image tower)
+/// giving the embeddings of `onnx` when not empty.
+pub fn describer_with(
+    backend: &str,
+    models: &str,
+    encoder: &str,
+) -> Result<std::sync::Arc<dyn crate::describe::Describer>, String> {
     use crate::learned::LearnedDescriber;
     match backend {
+        "classical" if !encoder.is_empty() => Err(format!(
+            "an image encoder (`{encoder}`) needs the `onnx` describer"
+        )),
         "classical" => Ok(std::sync::Arc::new(crate::describe::Classical)),
         "onnx" => {
             let models = open_models(models)?;
-            let d = LearnedDescriber::load(&models, Default::default(), Default::default())
+            let mut d = LearnedDescriber::load(&models, Default::default(), Default::default())
                 .map_err(|e| e.to_string())?;
+            if !encoder.is_empty() {
+                d = d
+                    .with_encoder(&models, encoder, Default::default())
+                    .map_err(|e| e.to_string())?;
+            }
             Ok(std::sync::Arc::new(d))
         }
         other => Err(format!(

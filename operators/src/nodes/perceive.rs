@@ -31,6 +31,7 @@ impl Operator for SegmentNode {
                 height: seg.height,
                 table: seg.table,
                 confidence: seg.objects.iter().map(|o| o.confidence).collect(),
+                hints: seg.objects.iter().map(|o| o.hint.clone()).collect(),
                 masks: seg.objects.into_iter().map(|o| o.mask).collect(),
             },
         )
@@ -48,8 +49,12 @@ impl Operator for DescribeNode {
         let objects: Objects = ctx.require("objects")?;
         let mut seen = Vec::new();
         let mut captions = Vec::new();
-        for m in &objects.masks {
-            let desc = self.describer.describe(&rgb, m).map_err(failed)?;
+        for (k, m) in objects.masks.iter().enumerate() {
+            let hint = objects.hints.get(k).and_then(Option::as_ref);
+            let desc = self
+                .describer
+                .describe_hinted(&rgb, m, hint)
+                .map_err(failed)?;
             seen.push(Seen {
                 mask: m.clone(),
                 movable: !self.stationary.contains(&desc.noun),
@@ -205,10 +210,21 @@ fn describe_spec() -> OperatorSpec {
                 Some(""),
                 "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)",
             ),
+            param(
+                "encoder",
+                Text,
+                Some(""),
+                "`onnx`: an image encoder of the manifest (a CLIP image tower) whose embedding replaces MobileNetV2's (its contract: README)",
+            ),
         ],
         build: |p| {
             Ok(Box::new(DescribeNode {
-                describer: describer("backend", p.text("backend")?, p.text("models")?)?,
+                describer: describer(
+                    "backend",
+                    p.text("backend")?,
+                    p.text("models")?,
+                    p.text("encoder")?,
+                )?,
                 stationary: list(p.text("stationary")?),
             }))
         },

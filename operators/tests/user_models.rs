@@ -1,6 +1,8 @@
-//! A user's instance-segmentation model through the `Segmenter` seam, on a small ONNX graph
-//! this test writes itself (no such weights ship anywhere): its masks are the image's
-//! brightest channel, so a white square on black must come back as that square.
+//! A user's own models, on small ONNX graphs these tests write themselves (no such weights
+//! ship anywhere): an instance-segmentation model through the `Segmenter` seam, whose masks
+//! are the image's brightest channel, so a white square on black must come back as that
+//! square; and an image encoder (a CLIP image tower's place), whose embedding is the crop's
+//! mean colour.
 
 use dallebot_operators::instance::InstanceNet;
 use dallebot_operators::models::Models;
@@ -125,17 +127,24 @@ fn model(side: i64) -> Vec<u8> {
     m.0
 }
 
-/// A models folder holding the model under `name`, with the manifest's `outputs` as given.
+/// The manifest entry of a model written by the test.
+fn entry(name: &str, file: &str, bytes: &[u8], input: &str, outputs: &str) -> String {
+    let sha = format!("{:x}", Sha256::digest(bytes));
+    format!(
+        r#"{{"name": "{name}", "file": "{file}", "sha256": "{sha}",
+        "licence": "MIT", "source": "written by the test",
+        "inputs": [{{"name": "image", "dtype": "f32", "shape": {input}}}],
+        "outputs": {outputs}}}"#
+    )
+}
+
+/// A models folder holding the segmentation model `my-seg`, with the manifest's `outputs`
+/// as given.
 fn folder(bytes: &[u8], outputs: &str) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("seg.onnx"), bytes).unwrap();
-    let sha = format!("{:x}", Sha256::digest(bytes));
-    let manifest = format!(
-        r#"{{"format": 1, "models": [{{"name": "my-seg", "file": "seg.onnx", "sha256": "{sha}",
-        "licence": "MIT", "source": "written by the test",
-        "inputs": [{{"name": "image", "dtype": "f32", "shape": [1, 3, 64, 64]}}],
-        "outputs": {outputs}}}]}}"#
-    );
+    let e = entry("my-seg", "seg.onnx", bytes, "[1, 3, 64, 64]", outputs);
+    let manifest = format!(r#"{{"format": 1, "models": [{e}]}}"#);
     std::fs::write(dir.path().join("models.json"), manifest).unwrap();
     dir
 }
@@ -199,4 +208,67 @@ fn a_model_that_breaks_the_instance_contract_is_refused_by_name() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("in this order"), "{err}");
+}
+
+/// The image encoder: embedding = the input's mean per channel (GlobalAveragePool, Flatten).
+fn encoder(side: i64) -> Vec<u8> {
+    let mut axis = Pb::default();
+    axis.text(1, "axis").int(3, 1).int(20, 2);
+    let mut graph = Pb::default();
+    graph
+        .msg(1, &node("GlobalAveragePool", &["image"], "pooled", None))
+        .msg(1, &node("Flatten", &["pooled"], "embedding", Some(axis)))
+        .text(2, "mean-colour")
+        .msg(11, &value_info("image", &[Some(1), Some(3), Some(side), Some(side)]))
+        .msg(12, &value_info("embedding", &[Some(1), Some(3)]));
+    let mut opset = Pb::default();
+    opset.text(1, "").int(2, 13);
+    let mut m = Pb::default();
+    m.int(1, 7).text(2, "dallebot-test").msg(7, &graph).msg(8, &opset);
+    m.0
+}
+
+#[test]
+fn a_users_image_encoder_gives_the_embeddings() {
+    use dallebot_operators::nodes::describer_with;
+    if !runtime() {
+        return;
+    }
+    // The shipped models (MobileNetV2 still names the objects) and the encoder beside them.
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    for rel in ["embedder/mobilenet_v2_imagenet.onnx", "embedder/imagenet_classes.txt"] {
+        std::fs::create_dir_all(dir.path().join("embedder")).unwrap();
+        std::fs::copy(shipped.join(rel), dir.path().join(rel)).unwrap();
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped.join("models.json")).unwrap())
+            .unwrap();
+    let bytes = encoder(32);
+    std::fs::write(dir.path().join("clip.onnx"), &bytes).unwrap();
+    let outputs = r#"[{"name": "embedding", "dtype": "f32", "shape": [1, 3]}]"#;
+    let mine = entry("my-clip", "clip.onnx", &bytes, "[1, 3, 32, 32]", outputs);
+    let models = manifest["models"].as_array().unwrap();
+    let mobilenet = models.iter().find(|m| m["name"] == "mobilenet-v2-imagenet").unwrap();
+    let text = format!(
+        r#"{{"format": 1, "models": [{mobilenet}, {mine}], "data": {}}}"#,
+        manifest["data"]
+    );
+    std::fs::write(dir.path().join("models.json"), text).unwrap();
+    let folder = dir.path().to_str().unwrap();
+
+    let d = describer_with("onnx", folder, "my-clip").unwrap();
+    let red = RgbImage::from_pixel(40, 40, Rgb([230, 20, 20]));
+    let blue = RgbImage::from_pixel(40, 40, Rgb([20, 20, 230]));
+    let all = dallebot_types::Mask::from_box(0, 0, 40, 40, |_, _| true);
+    let (r, b) = (d.describe(&red, &all).unwrap(), d.describe(&blue, &all).unwrap());
+    assert_eq!(r.embedding.len(), 3, "the encoder's embedding, not MobileNetV2's 1280");
+    // CLIP-normalised red: the first channel high, the others low.
+    assert!(r.embedding[0] > 0.5 && r.embedding[2] < 0.0, "{:?}", r.embedding);
+    assert!(dallebot_operators::describe::cosine(&r.embedding, &b.embedding) < 0.0);
+    // An encoder name the manifest lacks, and one that is not an encoder, are refused.
+    let err = describer_with("onnx", folder, "no-such").err().unwrap();
+    assert!(err.contains("no-such") && err.contains("my-clip"), "{err}");
+    let err = describer_with("classical", folder, "my-clip").err().unwrap();
+    assert!(err.contains("needs the `onnx` describer"), "{err}");
 }
