@@ -249,11 +249,9 @@ impl NanoDet {
         // `detect` reads three score grids, then three distribution grids.
         let outputs = model.entry.outputs.len();
         if outputs != 2 * STRIDES.len() {
-            return Err(OnnxError::Contract {
-                name: model.entry.name.clone(),
-                path: model.path.clone(),
-                what: format!("the manifest gives {outputs} outputs; NanoDet's head has 6"),
-            });
+            return Err(model.breaks_contract(format!(
+                "the manifest gives {outputs} outputs; NanoDet's head has 6"
+            )));
         }
         Ok(NanoDet {
             model,

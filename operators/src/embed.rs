@@ -66,13 +66,9 @@ impl MobileNet {
             .map(|p| p.name.as_str())
             .collect();
         if outputs != ["logits", "features", "embedding"] {
-            return Err(OnnxError::Contract {
-                name: model.entry.name.clone(),
-                path: model.path.clone(),
-                what: format!(
+            return Err(model.breaks_contract(format!(
                     "the manifest's outputs are {outputs:?}; MobileNetV2's are logits, features, embedding"
-                ),
-            });
+                )));
         }
         Ok(MobileNet {
             model,
@@ -152,11 +148,7 @@ pub struct ImageEncoder {
 impl ImageEncoder {
     pub fn load(models: &Models, name: &str, threads: Threads) -> Result<Self, OnnxError> {
         let model = Model::load(models, name, threads)?;
-        let contract = |what: String| OnnxError::Contract {
-            name: model.entry.name.clone(),
-            path: model.path.clone(),
-            what,
-        };
+        let contract = |what: String| model.breaks_contract(what);
         let input = &model.entry.inputs[0].shape;
         if input.len() != 4 || input[1] != Some(3) || input[2] != input[3] {
             return Err(contract(format!(

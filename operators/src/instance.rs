@@ -33,11 +33,7 @@ pub struct InstanceNet {
 impl InstanceNet {
     pub fn load(models: &Models, name: &str, threads: Threads) -> Result<Self, OnnxError> {
         let model = Model::load(models, name, threads)?;
-        let contract = |what: String| OnnxError::Contract {
-            name: model.entry.name.clone(),
-            path: model.path.clone(),
-            what,
-        };
+        let contract = |what: String| model.breaks_contract(what);
         let input = &model.entry.inputs[0].shape;
         if input.len() != 4 || input[1] != Some(3) {
             return Err(contract(format!(

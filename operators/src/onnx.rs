@@ -165,6 +165,15 @@ impl Model {
         })
     }
 
+    /// The error of a model that does not keep what its loader needs of it.
+    pub fn breaks_contract(&self, what: String) -> OnnxError {
+        OnnxError::Contract {
+            name: self.entry.name.clone(),
+            path: self.path.clone(),
+            what,
+        }
+    }
+
     /// Runs the model on one f32 input of `shape`, and hands every output the contract names
     /// (in its order) to `take` as (shape, data).
     pub fn run<R>(

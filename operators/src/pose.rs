@@ -172,6 +172,16 @@ fn luma(img: &RgbImage, u: i64, v: i64) -> Option<f64> {
     Some((0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64) / 255.0)
 }
 
+/// A real object and its generated twin, and the real one's mask centroid.
+#[derive(Clone, Copy)]
+pub struct Pair<'a> {
+    pub initial: &'a RgbImage,
+    pub initial_mask: &'a Mask,
+    pub goal: &'a RgbImage,
+    pub goal_mask: &'a Mask,
+    pub centroid: (f64, f64),
+}
+
 /// What tells apart solutions that fit the masks about equally well (a knife's mask fits
 /// both ways round): how unlike two crops of one object are, seen in the same frame.
 pub trait FlipJudge: Send + Sync {
@@ -200,14 +210,14 @@ fn inverse(t: &Transform, centroid: (f64, f64)) -> impl Fn(f64, f64) -> (f64, f6
 /// Two crops in the goal object's own frame (long axis horizontal, tight around its mask):
 /// the goal object's, and the initial object's as `t` would place it. Outside each mask
 /// the crop is [`OUTSIDE`].
-pub fn aligned_crops(
-    initial: &RgbImage,
-    initial_mask: &Mask,
-    goal: &RgbImage,
-    goal_mask: &Mask,
-    t: &Transform,
-    centroid: (f64, f64),
-) -> (RgbImage, RgbImage) {
+pub fn aligned_crops(pair: &Pair, t: &Transform) -> (RgbImage, RgbImage) {
+    let Pair {
+        initial,
+        initial_mask,
+        goal,
+        goal_mask,
+        centroid,
+    } = *pair;
     let (cu, cv) = goal_mask.centroid();
     let (angle, _, _) = goal_mask.principal_axes();
     // Axes in image coordinates (y down): along the object and across it.
@@ -259,14 +269,14 @@ pub fn aligned_crops(
 /// Photometric loss of a candidate transform, and the IoU of the transformed initial mask
 /// with the goal mask. Both crops are normalised (zero mean, unit spread of luminance) so
 /// that a generated instance of another colour still compares by its light and dark parts.
-fn compare(
-    initial: &RgbImage,
-    initial_mask: &Mask,
-    goal: &RgbImage,
-    goal_mask: &Mask,
-    t: &Transform,
-    centroid: (f64, f64),
-) -> (f64, f64) {
+fn compare(pair: &Pair, t: &Transform) -> (f64, f64) {
+    let Pair {
+        initial,
+        initial_mask,
+        goal,
+        goal_mask,
+        centroid,
+    } = *pair;
     let back = inverse(t, centroid);
     let mut pairs = Vec::new();
     let mut inter = 0u64;
@@ -369,6 +379,13 @@ pub fn estimate_judged(
     // four of them; a nearly round one many poor ones).
     outcomes.sort_by(|a, b| a.2.total_cmp(&b.2));
     let good = outcomes[0].2 * 1.5 + 0.5;
+    let pair = Pair {
+        initial,
+        initial_mask,
+        goal,
+        goal_mask,
+        centroid: ci,
+    };
     let mut solutions: Vec<Transform> = Vec::new();
     for &(theta0, t0, _) in outcomes.iter().filter(|o| o.2 <= good).take(MAX_REFINED) {
         let (theta, t, _) = icp(&src, &tree, &target, theta0, t0, p);
@@ -380,20 +397,30 @@ pub fn estimate_judged(
             fit: 0.0,
             loss: 0.0,
         };
-        let (loss, fit) = compare(initial, initial_mask, goal, goal_mask, &cand, ci);
+        let (loss, fit) = compare(&pair, &cand);
         solutions.push(Transform { fit, loss, ..cand });
     }
+    choose(solutions, p.near_equal, judge, &pair)
+}
+
+/// Among the solutions that fit within `near_equal` of the best, the one of lowest loss: the
+/// judge's when it can judge every one of them, else the photometric one.
+fn choose(
+    solutions: Vec<Transform>,
+    near_equal: f64,
+    judge: Option<&dyn FlipJudge>,
+    pair: &Pair,
+) -> Transform {
     let best_fit = solutions.iter().map(|s| s.fit).fold(0.0, f64::max);
     let mut near: Vec<Transform> = solutions
         .into_iter()
-        .filter(|s| s.fit >= best_fit - p.near_equal)
+        .filter(|s| s.fit >= best_fit - near_equal)
         .collect();
-    // The judge's losses replace the photometric ones only when it can judge every solution.
     if let Some(judge) = judge.filter(|_| near.len() > 1) {
         let losses: Option<Vec<f64>> = near
             .iter()
             .map(|t| {
-                let (a, b) = aligned_crops(initial, initial_mask, goal, goal_mask, t, ci);
+                let (a, b) = aligned_crops(pair, t);
                 judge.dissimilarity(&a, &b)
             })
             .collect();

@@ -88,6 +88,18 @@ fn node(op: &str, inputs: &[&str], output: &str, attribute: Option<Pb>) -> Pb {
     n
 }
 
+/// A ModelProto of `graph` (IR 7, opset 13).
+fn model_of(graph: &Pb) -> Vec<u8> {
+    let mut opset = Pb::default();
+    opset.text(1, "").int(2, 13);
+    let mut m = Pb::default();
+    m.int(1, 7)
+        .text(2, "dallebot-test")
+        .msg(7, graph)
+        .msg(8, &opset);
+    m.0
+}
+
 /// The model: masks = ReduceMax(image over channels), one box and one score as constants.
 fn model(side: i64) -> Vec<u8> {
     let mut axes = Pb::default();
@@ -117,14 +129,7 @@ fn model(side: i64) -> Vec<u8> {
             12,
             &value_info("masks", &[None, Some(1), Some(side), Some(side)]),
         );
-    let mut opset = Pb::default();
-    opset.text(1, "").int(2, 13);
-    let mut m = Pb::default();
-    m.int(1, 7)
-        .text(2, "dallebot-test")
-        .msg(7, &graph)
-        .msg(8, &opset);
-    m.0
+    model_of(&graph)
 }
 
 /// The manifest entry of a model written by the test.
@@ -219,13 +224,12 @@ fn encoder(side: i64) -> Vec<u8> {
         .msg(1, &node("GlobalAveragePool", &["image"], "pooled", None))
         .msg(1, &node("Flatten", &["pooled"], "embedding", Some(axis)))
         .text(2, "mean-colour")
-        .msg(11, &value_info("image", &[Some(1), Some(3), Some(side), Some(side)]))
+        .msg(
+            11,
+            &value_info("image", &[Some(1), Some(3), Some(side), Some(side)]),
+        )
         .msg(12, &value_info("embedding", &[Some(1), Some(3)]));
-    let mut opset = Pb::default();
-    opset.text(1, "").int(2, 13);
-    let mut m = Pb::default();
-    m.int(1, 7).text(2, "dallebot-test").msg(7, &graph).msg(8, &opset);
-    m.0
+    model_of(&graph)
 }
 
 #[test]
@@ -237,7 +241,10 @@ fn a_users_image_encoder_gives_the_embeddings() {
     // The shipped models (MobileNetV2 still names the objects) and the encoder beside them.
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    for rel in ["embedder/mobilenet_v2_imagenet.onnx", "embedder/imagenet_classes.txt"] {
+    for rel in [
+        "embedder/mobilenet_v2_imagenet.onnx",
+        "embedder/imagenet_classes.txt",
+    ] {
         std::fs::create_dir_all(dir.path().join("embedder")).unwrap();
         std::fs::copy(shipped.join(rel), dir.path().join(rel)).unwrap();
     }
@@ -249,7 +256,10 @@ fn a_users_image_encoder_gives_the_embeddings() {
     let outputs = r#"[{"name": "embedding", "dtype": "f32", "shape": [1, 3]}]"#;
     let mine = entry("my-clip", "clip.onnx", &bytes, "[1, 3, 32, 32]", outputs);
     let models = manifest["models"].as_array().unwrap();
-    let mobilenet = models.iter().find(|m| m["name"] == "mobilenet-v2-imagenet").unwrap();
+    let mobilenet = models
+        .iter()
+        .find(|m| m["name"] == "mobilenet-v2-imagenet")
+        .unwrap();
     let text = format!(
         r#"{{"format": 1, "models": [{mobilenet}, {mine}], "data": {}}}"#,
         manifest["data"]
@@ -261,14 +271,27 @@ fn a_users_image_encoder_gives_the_embeddings() {
     let red = RgbImage::from_pixel(40, 40, Rgb([230, 20, 20]));
     let blue = RgbImage::from_pixel(40, 40, Rgb([20, 20, 230]));
     let all = dallebot_types::Mask::from_box(0, 0, 40, 40, |_, _| true);
-    let (r, b) = (d.describe(&red, &all).unwrap(), d.describe(&blue, &all).unwrap());
-    assert_eq!(r.embedding.len(), 3, "the encoder's embedding, not MobileNetV2's 1280");
+    let (r, b) = (
+        d.describe(&red, &all).unwrap(),
+        d.describe(&blue, &all).unwrap(),
+    );
+    assert_eq!(
+        r.embedding.len(),
+        3,
+        "the encoder's embedding, not MobileNetV2's 1280"
+    );
     // CLIP-normalised red: the first channel high, the others low.
-    assert!(r.embedding[0] > 0.5 && r.embedding[2] < 0.0, "{:?}", r.embedding);
+    assert!(
+        r.embedding[0] > 0.5 && r.embedding[2] < 0.0,
+        "{:?}",
+        r.embedding
+    );
     assert!(dallebot_operators::describe::cosine(&r.embedding, &b.embedding) < 0.0);
     // An encoder name the manifest lacks, and one that is not an encoder, are refused.
     let err = describer_with("onnx", folder, "no-such").err().unwrap();
     assert!(err.contains("no-such") && err.contains("my-clip"), "{err}");
-    let err = describer_with("classical", folder, "my-clip").err().unwrap();
+    let err = describer_with("classical", folder, "my-clip")
+        .err()
+        .unwrap();
     assert!(err.contains("needs the `onnx` describer"), "{err}");
 }
