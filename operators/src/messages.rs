@@ -137,7 +137,7 @@ pub struct Executed {
 
 dallebot_shm::bincode_payload!(
     CameraInfo => "dallebot/camera-info", 2;
-    Objects => "dallebot/objects";
+    Objects => "dallebot/objects", 2;
     Described => "dallebot/described";
     Prompted => "dallebot/prompted";
     Candidates => "dallebot/candidates";
