@@ -24,6 +24,9 @@ pub struct BoxMaskParams {
     pub table_z: f32,
     /// Share of the ring that must look like table for the table model to be trusted here.
     pub table_visible: f32,
+    /// Whether the table model may be used at all (not in a close-up, where what it took
+    /// for the table is mostly objects).
+    pub table_model: bool,
     /// Least share of the box the object must fill; less is no object.
     pub min_fill: f32,
     /// Rounds of refitting the colour models.
@@ -36,6 +39,7 @@ impl Default for BoxMaskParams {
             ring: 0.15,
             table_z: 3.0,
             table_visible: 0.5,
+            table_model: true,
             min_fill: 0.12,
             rounds: 3,
         }
@@ -100,17 +104,23 @@ pub fn box_mask(img: &RgbImage, z: &[f32], bbox: PixelBox, p: &BoxMaskParams) ->
             }
         }
     }
-    let table_seen = ring.total > 0.0 && ring_table as f32 >= p.table_visible * ring.total;
+    // The central ellipse, where the detector's object is.
+    let (cu, cv) = ((x0 + x1) as f32 / 2.0, (y0 + y1) as f32 / 2.0);
+    let (au, av) = (bw as f32 * 0.35, bh as f32 * 0.35);
+    let central = |u: u32, v: u32| {
+        let (du, dv) = ((u as f32 + 0.5 - cu) / au, (v as f32 + 0.5 - cv) / av);
+        du * du + dv * dv <= 1.0
+    };
+    // The table model is trusted where the table shows around the box.
+    let table_seen =
+        p.table_model && ring.total > 0.0 && ring_table as f32 >= p.table_visible * ring.total;
     let is_table = |u: u32, v: u32| table_seen && zi(u, v) < p.table_z;
 
     // First guess: the central ellipse is object, the ring is not.
-    let (cu, cv) = ((x0 + x1) as f32 / 2.0, (y0 + y1) as f32 / 2.0);
-    let (au, av) = (bw as f32 * 0.35, bh as f32 * 0.35);
     let mut fg: Vec<bool> = (0..bw * bh)
         .map(|k| {
             let (u, v) = (x0 + k % bw, y0 + k / bw);
-            let (du, dv) = ((u as f32 + 0.5 - cu) / au, (v as f32 + 0.5 - cv) / av);
-            du * du + dv * dv <= 1.0 && !is_table(u, v)
+            central(u, v) && !is_table(u, v)
         })
         .collect();
     for _ in 0..p.rounds {
@@ -259,6 +269,36 @@ mod tests {
             box_mask(&view.rgb, &z, outside, &BoxMaskParams::default()),
             None
         );
+    }
+
+    #[test]
+    fn in_a_close_up_the_colour_model_alone_finds_the_object() {
+        // An orange filling most of the frame, as in a close-up where the table model would
+        // be fitted mostly to objects (on the real fruit photo it took the fruit for table).
+        let (w, h) = (200, 160);
+        let inside = |u: u32, v: u32| {
+            let (x, y) = (
+                (u as f32 + 0.5 - 100.0) / 96.0,
+                (v as f32 + 0.5 - 80.0) / 77.0,
+            );
+            x * x + y * y < 1.0
+        };
+        let img = RgbImage::from_fn(w, h, |u, v| {
+            if inside(u, v) {
+                image::Rgb([235, 140, 30])
+            } else {
+                image::Rgb([40, 60, 150])
+            }
+        });
+        let truth = Mask::from_fn(w, h, inside).unwrap();
+        let z = departures(&img);
+        let b = [3.0, 2.0, 197.0, 158.0];
+        let close_up = BoxMaskParams {
+            table_model: false,
+            ..BoxMaskParams::default()
+        };
+        let alone = box_mask(&img, &z, b, &close_up).expect("the orange");
+        assert!(alone.iou(&truth) > 0.95, "{}", alone.iou(&truth));
     }
 
     #[test]

@@ -100,6 +100,9 @@ pub struct PhotoScore {
     pub nouns_right: usize,
     /// Every found object's (true noun, given noun).
     pub named: Vec<(String, String)>,
+    /// The truth's objects not found, and the found objects that are false (indices).
+    pub missed: Vec<usize>,
+    pub false_found: Vec<usize>,
 }
 
 /// Matches found objects (box and noun) to the truth one to one, best IoU first, and counts.
@@ -130,8 +133,49 @@ pub fn score(file: &str, truth: &[TruthObject], found: &[(Box4, String)]) -> Pho
         s.nouns_right += (found[j].1 == truth[i].noun) as usize;
         s.named.push((truth[i].noun.clone(), found[j].1.clone()));
     }
-    s.false_objects = found_used.iter().filter(|u| !**u).count();
+    s.missed = (0..truth.len()).filter(|&i| !truth_used[i]).collect();
+    s.false_found = (0..found.len()).filter(|&j| !found_used[j]).collect();
+    s.false_objects = s.false_found.len();
     s
+}
+
+/// The photo with its verdict drawn on it: the truth's boxes green when found and yellow
+/// when missed, the found objects' outlines blue when right and red when false.
+pub fn picture(
+    img: &image::RgbImage,
+    truth: &[TruthObject],
+    masks: &[dallebot_types::Mask],
+    s: &PhotoScore,
+) -> image::RgbImage {
+    use image::Rgb;
+    use imageproc::drawing::draw_hollow_rect_mut;
+    use imageproc::rect::Rect;
+    let mut out = img.clone();
+    for (j, m) in masks.iter().enumerate() {
+        let colour = if s.false_found.contains(&j) {
+            Rgb([230, 30, 30])
+        } else {
+            Rgb([40, 120, 255])
+        };
+        for (u, v) in m.boundary() {
+            out.put_pixel(u, v, colour);
+        }
+    }
+    for (i, t) in truth.iter().enumerate() {
+        let colour = if s.missed.contains(&i) {
+            Rgb([255, 220, 0])
+        } else {
+            Rgb([40, 210, 60])
+        };
+        let [x0, y0, x1, y1] = t.bbox;
+        for grow in 0..2 {
+            let g = grow as f64;
+            let (w, h) = ((x1 - x0 + 2.0 * g).max(1.0), (y1 - y0 + 2.0 * g).max(1.0));
+            let r = Rect::at((x0 - g) as i32, (y0 - g) as i32).of_size(w as u32, h as u32);
+            draw_hollow_rect_mut(&mut out, r, colour);
+        }
+    }
+    out
 }
 
 /// Every photo's figures and the totals.
@@ -161,6 +205,8 @@ pub enum PhotosError {
     Image(#[from] crate::image_file::ImageFileError),
     #[error("`{file}`: {reason}")]
     Perception { file: String, reason: String },
+    #[error("cannot write the picture `{path}`: {reason}")]
+    Picture { path: PathBuf, reason: String },
     #[error(
         "`{file}` reads as {} x {} (with its EXIF orientation applied), but its ground truth \
          was drawn on a {} x {} image: redraw the boxes on the photo as it is shown",
@@ -174,11 +220,13 @@ pub enum PhotosError {
 }
 
 /// Scores a perception on every photo of the truth file at `truth_path`: `segmenter` finds
-/// an image's objects, `describer` names each.
+/// an image's objects, `describer` names each. With `pictures`, each photo's [`picture`] is
+/// written there as a PNG of its name.
 pub fn evaluate(
     truth_path: &Path,
     segmenter: &dyn crate::segmenter::Segmenter,
     describer: &dyn crate::describe::Describer,
+    pictures: Option<&Path>,
     progress: &mut dyn FnMut(usize),
 ) -> Result<PhotosReport, PhotosError> {
     let truth = read_truth(truth_path)?;
@@ -209,6 +257,17 @@ pub fn evaluate(
             found.push(([x0 as f64, y0 as f64, x1 as f64, y1 as f64], noun));
         }
         let s = score(&p.file, &p.objects, &found);
+        if let Some(dir) = pictures {
+            let name = Path::new(&p.file).with_extension("png");
+            let path = dir.join(name.file_name().unwrap_or(name.as_os_str()));
+            let masks: Vec<_> = seg.objects.iter().map(|o| o.mask.clone()).collect();
+            picture(&img, &p.objects, &masks, &s)
+                .save(&path)
+                .map_err(|e| PhotosError::Picture {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+        }
         r.objects += s.objects;
         r.found += s.found;
         r.false_objects += s.false_objects;
@@ -248,6 +307,22 @@ mod tests {
             (s.objects, s.found, s.false_objects, s.nouns_right),
             (2, 2, 2, 1)
         );
+        assert_eq!(
+            (s.missed.clone(), s.false_found.clone()),
+            (vec![], vec![1, 3])
+        );
+        // The picture: the false object's outline red, the found truth's box green.
+        let img = image::RgbImage::new(70, 70);
+        let masks: Vec<dallebot_types::Mask> = found
+            .iter()
+            .map(|(b, _)| {
+                let [x0, y0, x1, y1] = b.map(|v| v as u32);
+                dallebot_types::Mask::from_box(x0, y0, x1 - x0, y1 - y0, |_, _| true)
+            })
+            .collect();
+        let p = picture(&img, &truth, &masks, &s);
+        assert_eq!(p.get_pixel(55, 50).0, [230, 30, 30]);
+        assert_eq!(p.get_pixel(20, 5).0, [40, 210, 60]);
         assert!((iou(&[0.0, 0.0, 2.0, 2.0], &[1.0, 0.0, 3.0, 2.0]) - 1.0 / 3.0).abs() < 1e-12);
     }
 

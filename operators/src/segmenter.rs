@@ -44,13 +44,20 @@ impl Segmenter for Classical {
     }
 }
 
+/// COCO's classes of what objects lie on: a proposal of one of them is the table (or a
+/// stretch of it), not an object on it.
+pub const SURFACES: [&str; 4] = ["dining table", "bed", "couch", "bench"];
+
 /// Tunables of the fusion of segments and proposals.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FuseParams {
     /// Box IoU from which a proposal confirms a segment.
     pub confirm_iou: f32,
-    /// A proposal is part of a segment when this share of its box lies in the segment's box.
+    /// A proposal is part of a segment when this share of its box lies in the segment's box
+    /// and the segment's mask covers `part_cover` of the box (a large segment curling
+    /// round the image's edge does not swallow what lies in its box but not on it).
     pub part_inside: f32,
+    pub part_cover: f32,
     /// The parts must cover this share of the segment for it to be split by them.
     pub split_cover: f32,
     /// A segment no proposal confirms stays from this confidence ([`Segment::confidence`]).
@@ -58,6 +65,10 @@ pub struct FuseParams {
     /// A proposal's mask that shares more than this with objects already found is dropped
     /// (otherwise the shared pixels are taken out of it).
     pub max_shared: f32,
+    /// When the proposals' boxes cover more than this share of the image, it is a close-up
+    /// (fruit filling the frame): the table model, fitted mostly to objects, is not used
+    /// for the boxes' masks.
+    pub close_up: f32,
 }
 
 impl Default for FuseParams {
@@ -65,9 +76,11 @@ impl Default for FuseParams {
         FuseParams {
             confirm_iou: 0.5,
             part_inside: 0.7,
+            part_cover: 0.5,
             split_cover: 0.6,
             keep_unconfirmed: 0.75,
             max_shared: 0.5,
+            close_up: 0.6,
         }
     }
 }
@@ -102,20 +115,45 @@ impl Segmenter for Proposals {
     }
 
     fn segment(&self, img: &RgbImage) -> Result<Segmentation, SegmentError> {
-        let dets = {
+        let dets: Vec<Detection> = {
             let mut d = self.detector.lock().unwrap_or_else(|p| p.into_inner());
             d.detect(img, &self.detect)?
-        };
+        }
+        .into_iter()
+        .filter(|d| !COCO.get(d.class).is_some_and(|c| SURFACES.contains(c)))
+        .collect();
         let z = segment::departures(img);
         let mut seg = segment::segment_departures(img, &z, &self.classical);
+        let masks = BoxMaskParams {
+            table_model: box_cover(&dets, img.width(), img.height()) <= self.fuse.close_up,
+            ..self.masks
+        };
         let kept = if self.fused {
-            fuse(img, &z, &seg, &dets, &self.masks, &self.fuse)
+            fuse(img, &z, &seg, &dets, &masks, &self.fuse)
         } else {
-            from_boxes(img, &z, &dets, &[], &self.masks, &self.fuse)
+            from_boxes(img, &z, &dets, &[], &masks, &self.fuse)
         };
         seg.objects = kept;
         Ok(seg)
     }
+}
+
+/// The share of a `w` x `h` image inside at least one of the proposals' boxes.
+fn box_cover(dets: &[Detection], w: u32, h: u32) -> f32 {
+    let inside = |u: u32, v: u32| {
+        let (x, y) = (u as f32 + 0.5, v as f32 + 0.5);
+        dets.iter()
+            .any(|d| (d.x0..d.x1).contains(&x) && (d.y0..d.y1).contains(&y))
+    };
+    // Every fourth pixel each way is plenty for a share.
+    let (mut n, mut covered) = (0u32, 0u32);
+    for v in (0..h).step_by(4) {
+        for u in (0..w).step_by(4) {
+            n += 1;
+            covered += inside(u, v) as u32;
+        }
+    }
+    covered as f32 / n.max(1) as f32
 }
 
 fn bbox_of(m: &Mask) -> [f32; 4] {
@@ -141,6 +179,21 @@ fn inside(a: [f32; 4], b: [f32; 4]) -> f32 {
     );
     let area = (a[2] - a[0]) * (a[3] - a[1]);
     if area > 0.0 { w * h / area } else { 0.0 }
+}
+
+/// The share of box `b`'s pixels that `m` covers.
+fn covered(m: &Mask, b: [f32; 4]) -> f32 {
+    let (x0, y0) = (b[0].max(0.0).floor() as i64, b[1].max(0.0).floor() as i64);
+    let (x1, y1) = (b[2].ceil() as i64, b[3].ceil() as i64);
+    let area = ((x1 - x0).max(0) * (y1 - y0).max(0)) as f32;
+    if area == 0.0 {
+        return 0.0;
+    }
+    let inside = (y0..y1)
+        .flat_map(|v| (x0..x1).map(move |u| (u, v)))
+        .filter(|&(u, v)| m.get(u, v))
+        .count();
+    inside as f32 / area
 }
 
 fn det_box(d: &Detection) -> [f32; 4] {
@@ -259,7 +312,12 @@ pub fn fuse(
                 ia.total_cmp(&ib).then(b.cmp(&a))
             });
         let parts: Vec<usize> = (0..dets.len())
-            .filter(|&k| Some(k) != confirming && inside(det_box(&dets[k]), sb) >= p.part_inside)
+            .filter(|&k| {
+                let b = det_box(&dets[k]);
+                Some(k) != confirming
+                    && inside(b, sb) >= p.part_inside
+                    && covered(&s.mask, b) >= p.part_cover
+            })
             .collect();
         let cover = |ks: &[usize]| {
             let boxes: Vec<[f32; 4]> = ks.iter().map(|&k| det_box(&dets[k])).collect();
@@ -398,6 +456,18 @@ mod tests {
             .map(|s| s.mask.iou(&disc(50.0)))
             .fold(0.0, f64::max);
         assert!(best > 0.9, "{best}");
+    }
+
+    #[test]
+    fn coverage_of_boxes_and_of_a_box_by_a_mask() {
+        let dets = [
+            det([0.0, 0.0, 50.0, 100.0], 0.5),
+            det([25.0, 0.0, 75.0, 100.0], 0.5),
+        ];
+        assert!((box_cover(&dets, 100, 100) - 0.75).abs() < 0.02);
+        let left = Mask::from_box(0, 0, 10, 20, |_, _| true);
+        assert!((covered(&left, [0.0, 0.0, 20.0, 20.0]) - 0.5).abs() < 1e-6);
+        assert_eq!(covered(&left, [50.0, 50.0, 50.0, 60.0]), 0.0);
     }
 
     #[test]

@@ -59,6 +59,10 @@ pub struct EvalArgs {
     /// selection, photos: what names them: `classical` or `onnx`.
     #[arg(long, default_value = "classical")]
     describe: String,
+    /// photos: write each photo with its verdict drawn on it (truth boxes green when found,
+    /// yellow when missed; found outlines blue, red when false) into this folder.
+    #[arg(long, value_name = "DIR")]
+    pictures: Option<PathBuf>,
     /// selection: the match score's weights of embedding, noun, size and shape.
     #[arg(long, default_value = "1,0.5,0.25,0.25", value_name = "E,N,S,SH")]
     weights: String,
@@ -180,10 +184,14 @@ fn eval_photos(args: &EvalArgs) -> Result<()> {
             eprint!("\r{done} photos");
         }
     };
+    if let Some(dir) = &args.pictures {
+        std::fs::create_dir_all(dir).with_context(|| format!("--pictures {}", dir.display()))?;
+    }
     let r = photos::evaluate(
         &args.truth,
         segmenter.as_ref(),
         describer.as_ref(),
+        args.pictures.as_deref(),
         &mut progress,
     )?;
     if show {
