@@ -173,8 +173,19 @@ fn models_verifies_every_file_and_names_the_one_that_changed() {
 
 #[test]
 fn eval_photos_scores_every_photograph_against_its_ground_truth() {
-    let o = dallebot(&["eval", "photos", "--json"]);
+    let pictures = tempfile::tempdir().unwrap();
+    let o = dallebot(&[
+        "eval",
+        "photos",
+        "--json",
+        "--pictures",
+        path_str(pictures.path()),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // A picture of each photo's verdict, the photo's size.
+    let coffee = image::open(pictures.path().join("coffee.png")).unwrap();
+    assert_eq!((coffee.width(), coffee.height()), (600, 400));
+    assert_eq!(std::fs::read_dir(pictures.path()).unwrap().count(), 8);
     let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(r["objects"], 46);
     assert_eq!(r["photos"].as_array().unwrap().len(), 8);
