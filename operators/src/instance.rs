@@ -116,7 +116,18 @@ impl Segmenter for InstanceNet {
         let mut model = self.model.lock().unwrap_or_else(|p| p.into_inner());
         let shape = [1, 3, ih as usize, iw as usize];
         let raw = model
-            .run(&input, &shape, |outputs| instances(outputs, self.min_score))?
+            .run(&input, &shape, |outputs| {
+                // The masks must be at the input's size: a network that says otherwise is
+                // refused, not indexed past its data.
+                match outputs.get(2).map(|m| &m.0[..]) {
+                    Some([_, _, mh, mw]) if (*mw, *mh) == (iw as i64, ih as i64) => {
+                        instances(outputs, self.min_score)
+                    }
+                    other => Err(format!(
+                        "masks of shape {other:?} for an input of {iw} x {ih}; expected [N, 1, {ih}, {iw}]"
+                    )),
+                }
+            })?
             .map_err(|reason| OnnxError::Run {
                 name: model.entry.name.clone(),
                 reason,
