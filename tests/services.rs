@@ -239,10 +239,13 @@ fn comfyui_plans_with_the_shipped_workflow() {
     rgb.save(dir.path().join("rgb.png")).unwrap();
     let paint = paint_goal(goal);
     let state = Arc::new(std::sync::Mutex::new(fake::Comfy::default()));
-    let s = state.clone();
-    let fake = fake::start(
+    let (s, e) = (state.clone(), state.clone());
+    let fake = fake::start_with(
         move |req, wrong| fake::comfyui(req, wrong, &s, &paint),
         |_| 0,
+        Some(Arc::new(move |req: &fake::Request, stream| {
+            fake::comfyui_events(req, stream, &e)
+        })),
     );
     let set = vec![
         "imagine.backend=comfyui".to_owned(),
@@ -255,4 +258,12 @@ fn comfyui_plans_with_the_shipped_workflow() {
     assert!(dir.path().join("a/plan.json").exists());
     assert!(fake.seen.lock().unwrap().rejections.is_empty());
     assert!(!state.lock().unwrap().prompts.is_empty());
+    // Followed over `/ws`: the steps on the terminal, the history asked once a run.
+    let last_step = stderr(&o).lines().any(|l| {
+        l.rsplit_once(": step ")
+            .and_then(|(_, s)| s.split_once(" of "))
+            .is_some_and(|(v, m)| v == m)
+    });
+    assert!(last_step, "{}", stderr(&o));
+    assert!(state.lock().unwrap().history_asked.values().all(|&n| n == 1));
 }

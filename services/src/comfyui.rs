@@ -1,6 +1,7 @@
 //! ComfyUI: the image (alpha 0 where the model may paint; `LoadImage` makes its mask from
 //! 1 - alpha) goes up by `POST /upload/image`, an API-format workflow by `POST /prompt`, the
-//! run is followed by polling `GET /history/{id}`, and the images come from `GET /view`.
+//! run is followed over `/ws` ([`events`]) or, on a server without it, by polling
+//! `GET /history/{id}`, and the images come from `GET /view`.
 //! The shipped workflow (checkpoint, prompts, image and mask, VAE-encode-for-inpaint,
 //! sampler, decode, save) can be replaced by a user's own, naming the nodes to fill.
 
@@ -9,9 +10,15 @@ use crate::http::{Http, Notify};
 use crate::{Generator, Job, ServiceError, png_rgba};
 use reqwest::blocking::multipart::{Form, Part};
 use serde_json::{Value, json};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
+mod events;
+
 const SERVICE: &str = "comfyui";
+
+/// The longest wait for a connection (the run's timeout when shorter).
+const CONNECT: Duration = Duration::from_secs(10);
 
 /// The shipped inpainting workflow, in ComfyUI's API format.
 pub const TEMPLATE: &str = include_str!("comfyui_inpaint.json");
@@ -92,9 +99,13 @@ pub struct ComfyUi {
     http: Http,
     base: String,
     options: Options,
-    /// How often the history is asked while a workflow runs.
+    /// How often the history is asked while a workflow runs that `/ws` does not follow.
     pub poll: Duration,
     timeout: Duration,
+    /// Set once the server turned `/ws` down: it is not asked again.
+    no_events: AtomicBool,
+    /// Makes each request's client id its own (requests run concurrently).
+    requests: AtomicU64,
 }
 
 /// Sets `inputs.<name>` of node `id`, which must exist and already have that input.
@@ -133,6 +144,8 @@ impl ComfyUi {
             options,
             poll: Duration::from_millis(500),
             timeout,
+            no_events: AtomicBool::new(false),
+            requests: AtomicU64::new(0),
         };
         // The workflow is filled once here, so that a wrong slot is an error before anything
         // is sent.
@@ -199,10 +212,29 @@ impl ComfyUi {
         })
     }
 
+    /// The event stream of `client_id`, if the server has one; the first refusal is said
+    /// once, and the server is not asked again.
+    fn events(&self, client_id: &str) -> Option<events::Events> {
+        if self.no_events.load(Ordering::Relaxed) {
+            return None;
+        }
+        match events::Events::open(&self.base, client_id, self.timeout.min(CONNECT)) {
+            Ok(e) => Some(e),
+            Err(why) => {
+                if !self.no_events.swap(true, Ordering::Relaxed) {
+                    self.http.notify(&format!(
+                        "{SERVICE}: no /ws event stream ({why}); following runs by polling /history"
+                    ));
+                }
+                None
+            }
+        }
+    }
+
     /// Queues the workflow; a validation failure names the node and what is wrong.
-    fn queue(&self, workflow: &Value) -> Result<String, ServiceError> {
+    fn queue(&self, workflow: &Value, client_id: &str) -> Result<String, ServiceError> {
         let url = format!("{}/prompt", self.base);
-        let body = json!({ "prompt": workflow, "client_id": "dallebot" });
+        let body = json!({ "prompt": workflow, "client_id": client_id });
         let r = self
             .http
             .send_accepting(&url, &|c| c.post(&url).json(&body), Some(400))?;
@@ -219,10 +251,9 @@ impl ComfyUi {
             .ok_or_else(|| ServiceError::malformed(SERVICE, "/prompt answered no `prompt_id`"))
     }
 
-    /// Polls the history until the prompt is done; its entry.
-    fn wait(&self, id: &str) -> Result<Value, ServiceError> {
+    /// Polls the history until the prompt is done (by `deadline`); its entry.
+    fn wait(&self, id: &str, deadline: Instant) -> Result<Value, ServiceError> {
         let url = format!("{}/history/{id}", self.base);
-        let start = Instant::now();
         loop {
             let h: Value = self.http.json(&url, &|c| c.get(&url))?;
             if let Some(entry) = h.get(id) {
@@ -234,7 +265,7 @@ impl ComfyUi {
                     return Ok(entry.clone());
                 }
             }
-            if start.elapsed() > self.timeout {
+            if Instant::now() > deadline {
                 return Err(ServiceError::Timeout {
                     service: SERVICE,
                     url,
@@ -305,6 +336,11 @@ fn execution_error(status: &Value) -> ServiceError {
         .and_then(|m| m.iter().find(|x| x[0] == "execution_error"))
         .map(|x| x[1].clone())
         .unwrap_or(Value::Null);
+    workflow_error(&e)
+}
+
+/// An `execution_error`'s data (from the history or the event stream): node and message.
+fn workflow_error(e: &Value) -> ServiceError {
     ServiceError::Workflow {
         service: SERVICE,
         node: e["node_id"].as_str().unwrap_or("?").to_owned(),
@@ -341,8 +377,24 @@ impl Generator for ComfyUi {
         let workflow = self
             .workflow(job.prompt, &stored, job.n, job.seed)
             .map_err(|e| ServiceError::setup(SERVICE, e))?;
-        let id = self.queue(&workflow)?;
-        let entry = self.wait(&id)?;
+        // The stream is opened before the prompt is queued, so that no event is missed.
+        let client_id = format!(
+            "dallebot-{}-{}",
+            std::process::id(),
+            self.requests.fetch_add(1, Ordering::Relaxed)
+        );
+        let mut events = self.events(&client_id);
+        let deadline = Instant::now() + self.timeout;
+        let id = self.queue(&workflow, &client_id)?;
+        if let Some(e) = events.as_mut() {
+            let progress = |m: &str| self.http.notify(m);
+            if let events::End::Lost(why) = e.follow(&id, deadline, &progress)? {
+                self.http
+                    .notify(&format!("{SERVICE}: {why}; polling /history for {id}"));
+            }
+        }
+        // Done by the stream's word, the history answers at once; otherwise it is polled.
+        let entry = self.wait(&id, deadline)?;
         let images = entry["outputs"][&self.options.slots.save]["images"]
             .as_array()
             .cloned()

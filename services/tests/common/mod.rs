@@ -77,11 +77,23 @@ pub type Answer = Result<(u16, Vec<u8>), (u16, String)>;
 
 type Handler = dyn Fn(&Request, bool) -> Answer + Send + Sync;
 
+/// What takes over a connection that asks to become a WebSocket.
+pub type Upgrade = dyn Fn(&Request, TcpStream) + Send + Sync;
+
 /// Starts a fake whose `handle` checks each request and answers; `images_of` says how many
 /// images a request asks for (counted before any fault).
 pub fn start(
     handle: impl Fn(&Request, bool) -> Answer + Send + Sync + 'static,
     images_of: impl Fn(&Request) -> usize + Send + Sync + 'static,
+) -> Fake {
+    start_with(handle, images_of, None)
+}
+
+/// [`start`], with `upgrade` taking WebSocket requests (without it they go to `handle`).
+pub fn start_with(
+    handle: impl Fn(&Request, bool) -> Answer + Send + Sync + 'static,
+    images_of: impl Fn(&Request) -> usize + Send + Sync + 'static,
+    upgrade: Option<Arc<Upgrade>>,
 ) -> Fake {
     let listener = TcpListener::bind("127.0.0.1:0").expect("bind a fake");
     let url = format!("http://{}", listener.local_addr().unwrap());
@@ -100,12 +112,13 @@ pub fn start(
                     return;
                 }
                 let Ok(stream) = stream else { continue };
-                let (seen, faults, latency, handle, images_of) = (
+                let (seen, faults, latency, handle, images_of, upgrade) = (
                     seen.clone(),
                     faults.clone(),
                     latency.clone(),
                     handle.clone(),
                     images_of.clone(),
+                    upgrade.clone(),
                 );
                 // Each connection on its own thread: requests in flight together are
                 // served together, as a real service does.
@@ -113,7 +126,18 @@ pub fn start(
                     let Ok(req) = read_request(&stream) else {
                         return;
                     };
-                    let fault = faults.lock().unwrap().pop_front();
+                    let websocket = req
+                        .header("upgrade")
+                        .is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
+                    if let Some(up) = upgrade.filter(|_| websocket) {
+                        return up(&req, stream);
+                    }
+                    // Faults are for the service's API calls, not an attempt at a stream.
+                    let fault = if websocket {
+                        None
+                    } else {
+                        faults.lock().unwrap().pop_front()
+                    };
                     {
                         let mut s = seen.lock().unwrap();
                         s.requests += 1;
@@ -419,6 +443,101 @@ pub struct Comfy {
     /// The next prompt fails while executing, at this node.
     pub fail_at: Option<(String, String, String)>,
     pub failed: std::collections::HashSet<String>,
+    /// Open `/ws` streams by client id.
+    pub sockets: std::collections::HashMap<String, std::sync::mpsc::Sender<Option<String>>>,
+    /// The streams end right after a run starts, without a closing handshake.
+    pub drop_streams: bool,
+    /// History requests, per prompt id.
+    pub history_asked: std::collections::HashMap<String, usize>,
+}
+
+/// `GET /ws?clientId=`: checks the handshake as ComfyUI's aiohttp server does, answers 101,
+/// sends the initial `status`, then the events that `/prompt` queues for this client.
+pub fn comfyui_events(req: &Request, mut stream: TcpStream, state: &Mutex<Comfy>) {
+    let refuse = |mut s: TcpStream, why: &str| {
+        let body = why.as_bytes();
+        let _ = write!(
+            s,
+            "HTTP/1.1 400 Bad Request\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            body.len()
+        );
+        let _ = s.write_all(body);
+    };
+    let (path, query) = req.path.split_once('?').unwrap_or((&req.path, ""));
+    let client = query
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("clientId="))
+        .unwrap_or("");
+    let key = req.header("sec-websocket-key").unwrap_or("");
+    if req.method != "GET" || path.trim_start_matches("/api") != "/ws" {
+        return refuse(stream, "not the /ws route");
+    }
+    if req.header("sec-websocket-version") != Some("13")
+        || key.is_empty()
+        || !req
+            .header("connection")
+            .is_some_and(|c| c.to_ascii_lowercase().contains("upgrade"))
+    {
+        return refuse(stream, "not a WebSocket handshake");
+    }
+    if client.is_empty() {
+        return refuse(stream, "no clientId");
+    }
+    let accept = tungstenite::handshake::derive_accept_key(key.as_bytes());
+    let _ = write!(
+        stream,
+        "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Accept: {accept}\r\n\r\n"
+    );
+    let (tx, rx) = std::sync::mpsc::channel();
+    state.lock().unwrap().sockets.insert(client.to_owned(), tx);
+    let mut ws =
+        tungstenite::WebSocket::from_raw_socket(stream, tungstenite::protocol::Role::Server, None);
+    let status = serde_json::json!({"type": "status", "data": {"status": {"exec_info": {"queue_remaining": 0}}, "sid": client}});
+    if ws.send(tungstenite::Message::text(status.to_string())).is_err() {
+        return;
+    }
+    // `None` ends the stream abruptly; the sender's end (the test's end) closes it.
+    while let Ok(Some(event)) = rx.recv() {
+        if ws.send(tungstenite::Message::text(event)).is_err() {
+            return;
+        }
+    }
+}
+
+/// The events of a run as ComfyUI sends them to its client: start, the nodes, the
+/// sampler's steps with a binary preview, and the end (or the execution error).
+fn run_events(
+    st: &Comfy,
+    client: &str,
+    id: &str,
+    steps: u64,
+    failed: bool,
+) -> bool {
+    let Some(tx) = st.sockets.get(client) else {
+        return false;
+    };
+    let ev = |kind: &str, data: serde_json::Value| {
+        let _ = tx.send(Some(serde_json::json!({"type": kind, "data": data}).to_string()));
+    };
+    ev("execution_start", serde_json::json!({"prompt_id": id, "timestamp": 0}));
+    if st.drop_streams {
+        let _ = tx.send(None);
+        return false;
+    }
+    ev("execution_cached", serde_json::json!({"nodes": [], "prompt_id": id}));
+    ev("executing", serde_json::json!({"node": "7", "display_node": "7", "prompt_id": id}));
+    for v in 1..=steps {
+        ev("progress", serde_json::json!({"value": v, "max": steps, "prompt_id": id, "node": "7"}));
+    }
+    if failed {
+        let (node, class, message) = st.fail_at.clone().unwrap();
+        ev("execution_error", serde_json::json!({"prompt_id": id, "node_id": node, "node_type": class, "exception_message": message, "exception_type": "RuntimeError", "traceback": []}));
+        return true;
+    }
+    ev("executed", serde_json::json!({"node": "9", "display_node": "9", "output": {}, "prompt_id": id}));
+    ev("executing", serde_json::json!({"node": null, "prompt_id": id}));
+    ev("execution_success", serde_json::json!({"prompt_id": id, "timestamp": 0}));
+    true
 }
 
 const CLASSES: [(&str, &[&str]); 9] = [
@@ -534,7 +653,7 @@ fn validate(
     errors
 }
 
-/// A ComfyUI server (its documented routes; no `/ws`): runs a workflow by painting the
+/// A ComfyUI server (its documented routes; `/ws` is [`comfyui_events`]): runs a workflow by painting the
 /// uploaded image where its alpha is 0, `amount` times, into the save node's outputs.
 pub fn comfyui(req: &Request, wrong_size: bool, state: &Mutex<Comfy>, paint: Paint) -> Answer {
     let json = |v: serde_json::Value| Ok((200, v.to_string().into_bytes()));
@@ -596,16 +715,25 @@ pub fn comfyui(req: &Request, wrong_size: bool, state: &Mutex<Comfy>, paint: Pai
             for f in &files {
                 st.outputs.insert(f.clone(), png(&painted));
             }
-            if st.fail_at.is_some() {
+            let failed = st.fail_at.is_some();
+            if failed {
                 st.failed.insert(id.clone());
             }
-            st.prompts.insert(id.clone(), (files, 0));
+            let steps = of("KSampler")
+                .and_then(|n| n["inputs"]["steps"].as_u64())
+                .unwrap_or(1);
+            let client = body["client_id"].as_str().unwrap_or("");
+            // A run its client followed to the end is in the history at once; one that
+            // nobody follows is still running when first asked.
+            let followed = run_events(&st, client, &id, steps, failed);
+            st.prompts.insert(id.clone(), (files, usize::from(followed)));
             json(serde_json::json!({"prompt_id": id, "number": 0, "node_errors": {}}))
         }
         ("GET", p) if p.starts_with("/history/") => {
             let id = &p["/history/".len()..];
             let failed = st.failed.contains(id);
             let fail_at = st.fail_at.clone();
+            *st.history_asked.entry(id.to_owned()).or_default() += 1;
             let Some((files, polls)) = st.prompts.get_mut(id) else {
                 return json(serde_json::json!({}));
             };
@@ -631,6 +759,8 @@ pub fn comfyui(req: &Request, wrong_size: bool, state: &Mutex<Comfy>, paint: Pai
             };
             json(serde_json::json!({ id: {"prompt": [], "outputs": outputs, "status": status} }))
         }
+        // This server has no event stream: what aiohttp answers for a route it lacks.
+        ("GET", "/ws") => Ok((404, b"404: Not Found".to_vec())),
         ("GET", "/view") => {
             let query = req.path.split_once('?').map_or("", |q| q.1);
             let name = query
