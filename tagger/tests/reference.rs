@@ -1,6 +1,8 @@
 //! The port against the Python reference: every token, tag, span and
-//! known-flag that `denckring-en-pos` 0.6.0 gave on the fixture's sentences
-//! (see fixtures/SOURCES.md and fixtures/make_reference.py).
+//! known-flag that `denckring-en-pos` 0.6.0 gave on the fixture's texts: 200
+//! sentences from UD English-EWT (`en_ewt-ud-test.conllu`, listed in
+//! fixtures/ewt_sentences.tsv, CC BY-SA 4.0) and the extra texts written for
+//! this project (see fixtures/SOURCES.md and fixtures/make_reference.py).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -90,7 +92,7 @@ fn every_reference_sentence_is_tagged_identically() {
     assert_eq!(
         fixture.sentences.len(),
         200,
-        "the fixture has 200 sentences"
+        "the fixture has 200 UD English-EWT sentences"
     );
     check_all(&fixture.sentences, "sentences");
 }
