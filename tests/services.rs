@@ -134,17 +134,19 @@ fn openai_plans_caches_keeps_to_its_budget_and_replays_without_the_service() {
         asked,
         "a warm cache asks nothing"
     );
-    // The report names the service and model, and each candidate's time or the cache.
+    // The report names the service and model, what the run cost, and each candidate's
+    // time or the cache.
     let first = std::fs::read_to_string(dir.path().join("a/report.html")).unwrap();
     let again = std::fs::read_to_string(dir.path().join("b/report.html")).unwrap();
-    assert!(
-        first.contains("openai gpt-image-1.5, "),
-        "the report of the first run"
-    );
-    assert!(
-        again.contains("openai gpt-image-1.5, from the cache"),
-        "the report of the rerun"
-    );
+    let cost = |requested: usize, cached: usize| {
+        format!(
+            "Generator: openai gpt-image-1.5; this run asked it for {requested} images (of at most 16), took {cached} from the cache, 0 failed."
+        )
+    };
+    assert!(first.contains(&cost(asked, 0)), "the report of the first run");
+    assert!(first.contains(": arrived after "), "the report of the first run");
+    assert!(again.contains(&cost(0, 4)), "the report of the rerun");
+    assert!(again.contains(": from the cache"), "the report of the rerun");
     assert!(
         stderr(&o).contains("from the cache); this run asked for 0 of at most 16"),
         "{}",

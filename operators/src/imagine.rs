@@ -87,6 +87,14 @@ pub trait Imaginer {
         let _ = rejected;
         Ok(())
     }
+
+    /// The generator's name in the report.
+    fn name(&self) -> String;
+
+    /// What a paid service has cost the run so far.
+    fn cost(&self) -> Option<crate::messages::Cost> {
+        None
+    }
 }
 
 /// Draws the objects it knows (the synthesiser's) and erases every movable one; refusing a
@@ -128,6 +136,10 @@ impl Imaginer for Procedural {
         };
         Ok(self.draw_batch(&drawing, rng))
     }
+
+    fn name(&self) -> String {
+        "procedural (offline)".into()
+    }
 }
 
 /// A generator service's batch: the request's seed from the run's generator, so that a
@@ -144,28 +156,28 @@ impl Imaginer for dallebot_services::Generations {
         });
         let seed = rng.next_u64();
         let start = std::time::Instant::now();
-        let out = self.batch(req.prompt, req.initial, &editable, req.count, seed)?;
-        let name = format!("{} {}", self.generator.service(), self.generator.model());
-        // What the run costs so far.
+        let out = self.batch(req.prompt, req.initial, &editable, req.count, seed);
+        // What the run costs so far, also when the batch failed.
         let c = self.counters;
         eprintln!(
-            "imagine: {name}: {} images in {:.1} s ({} from the cache); this run asked for {} of at most {}, {} failed",
-            out.len(),
+            "imagine: {}: {} images in {:.1} s ({} from the cache); this run asked for {} of at most {}, {} failed",
+            self.name(),
+            out.as_ref().map_or(0, Vec::len),
             start.elapsed().as_secs_f64(),
-            out.iter().filter(|g| g.cached).count(),
+            out.as_ref().map_or(0, |o| o.iter().filter(|g| g.cached).count()),
             c.requested,
             self.max_images,
             c.failed
         );
-        Ok(out
+        Ok(out?
             .into_iter()
             .map(|c| {
                 // Its time (or the cache) is shown in the report. A service is a source of
                 // the world, so a replay takes these from the recording and stays exact.
                 let mut arrangement = if c.cached {
-                    format!("{name}, from the cache")
+                    "from the cache".to_owned()
                 } else {
-                    format!("{name}, {:.1} s", c.seconds)
+                    format!("arrived after {:.1} s", c.seconds)
                 };
                 if c.kept_changed > REPAINT_TOLERANCE {
                     arrangement.push_str(&format!(
@@ -181,6 +193,20 @@ impl Imaginer for dallebot_services::Generations {
                 }
             })
             .collect())
+    }
+
+    fn name(&self) -> String {
+        format!("{} {}", self.generator.service(), self.generator.model())
+    }
+
+    fn cost(&self) -> Option<crate::messages::Cost> {
+        let n = |x: usize| u32::try_from(x).unwrap_or(u32::MAX);
+        Some(crate::messages::Cost {
+            requested: n(self.counters.requested),
+            cached: n(self.counters.cached),
+            failed: n(self.counters.failed),
+            limit: n(self.max_images),
+        })
     }
 }
 

@@ -66,6 +66,22 @@ pub struct Candidates {
     pub images: Vec<Vec<u8>>,
     pub arrangements: Vec<String>,
     pub injected_failures: Vec<Option<String>>,
+    /// Which generator drew them (`procedural`, `files`, or a service and its model).
+    pub generator: String,
+    /// What a generator service has cost the run so far; none for the offline ones.
+    pub cost: Option<Cost>,
+}
+
+/// Images a run asked of a generator service, up to and including this batch.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cost {
+    pub requested: u32,
+    /// Taken from the generations cache instead: free.
+    pub cached: u32,
+    /// Asked for by requests that failed (a service may bill them).
+    pub failed: u32,
+    /// `imagine.max_images`.
+    pub limit: u32,
 }
 
 /// A request for another batch.
@@ -140,7 +156,7 @@ dallebot_shm::bincode_payload!(
     Objects => "dallebot/objects", 2;
     Described => "dallebot/described";
     Prompted => "dallebot/prompted";
-    Candidates => "dallebot/candidates";
+    Candidates => "dallebot/candidates", 2;
     Resample => "dallebot/resample";
     Selected => "dallebot/selected";
     Transforms => "dallebot/transforms";

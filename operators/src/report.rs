@@ -291,7 +291,17 @@ fn prompt_html(p: &Parts, s: &mut String) {
 /// Every candidate of the last batch with its verdict.
 fn candidates_html(p: &Parts, s: &mut String) {
     let (w, h) = p.initial.dimensions();
-    let _ = write!(s, "<h2>Candidates (batch {})</h2>", p.candidates.attempt);
+    let c = &p.candidates;
+    let _ = write!(s, "<h2>Candidates (batch {})</h2>", c.attempt);
+    let _ = write!(s, "<p>Generator: {}", escape(&c.generator));
+    if let Some(cost) = c.cost {
+        let _ = write!(
+            s,
+            "; this run asked it for {} images (of at most {}), took {} from the cache, {} failed",
+            cost.requested, cost.limit, cost.cached, cost.failed
+        );
+    }
+    s.push_str(".</p>");
     for (k, img) in p.candidates.images.iter().enumerate() {
         let v = p.selected.verdicts.iter().find(|v| v.candidate == k);
         let verdict = match v.and_then(|v| v.rejected.as_ref()) {

@@ -67,6 +67,8 @@ impl Operator for ImagineNode {
             images: drawn.iter().map(|c| png(&c.image)).collect(),
             arrangements: drawn.iter().map(|c| c.arrangement.clone()).collect(),
             injected_failures: drawn.iter().map(|c| c.injected_failure.clone()).collect(),
+            generator: self.imaginer.name(),
+            cost: self.imaginer.cost(),
         };
         ctx.send("candidates", &batch)
     }
@@ -101,6 +103,10 @@ impl Imaginer for Files {
             });
         }
         Ok(out)
+    }
+
+    fn name(&self) -> String {
+        "files (given goal images)".into()
     }
 
     /// Given goal images cannot be drawn again: why each one was rejected.
