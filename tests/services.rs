@@ -143,10 +143,19 @@ fn openai_plans_caches_keeps_to_its_budget_and_replays_without_the_service() {
             "Generator: openai gpt-image-1.5; this run asked it for {requested} images (of at most 16), took {cached} from the cache, 0 failed."
         )
     };
-    assert!(first.contains(&cost(asked, 0)), "the report of the first run");
-    assert!(first.contains(": arrived after "), "the report of the first run");
+    assert!(
+        first.contains(&cost(asked, 0)),
+        "the report of the first run"
+    );
+    assert!(
+        first.contains(": arrived after "),
+        "the report of the first run"
+    );
     assert!(again.contains(&cost(0, 4)), "the report of the rerun");
-    assert!(again.contains(": from the cache"), "the report of the rerun");
+    assert!(
+        again.contains(": from the cache"),
+        "the report of the rerun"
+    );
     assert!(
         stderr(&o).contains("from the cache); this run asked for 0 of at most 16"),
         "{}",
@@ -267,5 +276,12 @@ fn comfyui_plans_with_the_shipped_workflow() {
             .is_some_and(|(v, m)| v == m)
     });
     assert!(last_step, "{}", stderr(&o));
-    assert!(state.lock().unwrap().history_asked.values().all(|&n| n == 1));
+    assert!(
+        state
+            .lock()
+            .unwrap()
+            .history_asked
+            .values()
+            .all(|&n| n == 1)
+    );
 }

@@ -164,7 +164,8 @@ impl Imaginer for dallebot_services::Generations {
             self.name(),
             out.as_ref().map_or(0, Vec::len),
             start.elapsed().as_secs_f64(),
-            out.as_ref().map_or(0, |o| o.iter().filter(|g| g.cached).count()),
+            out.as_ref()
+                .map_or(0, |o| o.iter().filter(|g| g.cached).count()),
             c.requested,
             self.max_images,
             c.failed

@@ -93,18 +93,24 @@ fn check(out: &[dallebot_services::Generated]) {
 fn without_ws_the_history_is_polled_and_the_images_come_back() {
     let (fake, state) = fake();
     let said = Said::default();
-    let mut g =
-        generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
+    let mut g = generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
     let out = common::batch(&mut g, 3).unwrap();
     assert_eq!(out.len(), 3);
     check(&out);
     let said = said.lock().unwrap();
-    let notices = said.iter().filter(|m| m.contains("no /ws event stream")).count();
+    let notices = said
+        .iter()
+        .filter(|m| m.contains("no /ws event stream"))
+        .count();
     assert_eq!(notices, 1, "said once: {said:?}");
     assert!(said.iter().all(|m| !m.contains("step")), "{said:?}");
     let st = state.lock().unwrap();
     assert_eq!(st.history_asked.len(), 2, "two requests of 2 + 1 images");
-    assert!(st.history_asked.values().all(|&n| n >= 2), "{:?}", st.history_asked);
+    assert!(
+        st.history_asked.values().all(|&n| n >= 2),
+        "{:?}",
+        st.history_asked
+    );
     assert!(
         fake.seen.lock().unwrap().rejections.is_empty(),
         "{:?}",
@@ -157,18 +163,25 @@ fn a_wrong_size_is_refused() {
 fn with_ws_a_run_is_followed_step_by_step_and_the_history_asked_once() {
     let (fake, state) = server(true);
     let said = Said::default();
-    let mut g =
-        generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
+    let mut g = generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
     let out = common::batch(&mut g, 3).unwrap();
     check(&out);
     let said = said.lock().unwrap();
     assert!(said.iter().all(|m| !m.contains("/ws")), "{said:?}");
     for end in ["step 1 of 20", "step 20 of 20"] {
-        assert_eq!(said.iter().filter(|m| m.ends_with(end)).count(), 2, "{said:?}");
+        assert_eq!(
+            said.iter().filter(|m| m.ends_with(end)).count(),
+            2,
+            "{said:?}"
+        );
     }
     let st = state.lock().unwrap();
     assert_eq!(st.history_asked.len(), 2);
-    assert!(st.history_asked.values().all(|&n| n == 1), "{:?}", st.history_asked);
+    assert!(
+        st.history_asked.values().all(|&n| n == 1),
+        "{:?}",
+        st.history_asked
+    );
     assert_eq!(st.sockets.len(), 2, "each request its own client id");
     assert!(fake.seen.lock().unwrap().rejections.is_empty());
 }
@@ -192,13 +205,20 @@ fn a_stream_that_breaks_mid_run_leaves_the_run_to_polling() {
     let (fake, state) = server(true);
     state.lock().unwrap().drop_streams = true;
     let said = Said::default();
-    let mut g =
-        generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
+    let mut g = generations_saying(&fake, "sd15-inpainting.safetensors", said.clone()).unwrap();
     check(&common::batch(&mut g, 1).unwrap());
     let said = said.lock().unwrap();
     assert!(
-        said.iter().any(|m| m.contains("/ws broke") && m.contains("polling /history")),
+        said.iter()
+            .any(|m| m.contains("/ws broke") && m.contains("polling /history")),
         "{said:?}"
     );
-    assert!(state.lock().unwrap().history_asked.values().all(|&n| n >= 2));
+    assert!(
+        state
+            .lock()
+            .unwrap()
+            .history_asked
+            .values()
+            .all(|&n| n >= 2)
+    );
 }

@@ -493,7 +493,10 @@ pub fn comfyui_events(req: &Request, mut stream: TcpStream, state: &Mutex<Comfy>
     let mut ws =
         tungstenite::WebSocket::from_raw_socket(stream, tungstenite::protocol::Role::Server, None);
     let status = serde_json::json!({"type": "status", "data": {"status": {"exec_info": {"queue_remaining": 0}}, "sid": client}});
-    if ws.send(tungstenite::Message::text(status.to_string())).is_err() {
+    if ws
+        .send(tungstenite::Message::text(status.to_string()))
+        .is_err()
+    {
         return;
     }
     // `None` ends the stream abruptly; the sender's end (the test's end) closes it.
@@ -506,37 +509,57 @@ pub fn comfyui_events(req: &Request, mut stream: TcpStream, state: &Mutex<Comfy>
 
 /// The events of a run as ComfyUI sends them to its client: start, the nodes, the
 /// sampler's steps with a binary preview, and the end (or the execution error).
-fn run_events(
-    st: &Comfy,
-    client: &str,
-    id: &str,
-    steps: u64,
-    failed: bool,
-) -> bool {
+fn run_events(st: &Comfy, client: &str, id: &str, steps: u64, failed: bool) -> bool {
     let Some(tx) = st.sockets.get(client) else {
         return false;
     };
     let ev = |kind: &str, data: serde_json::Value| {
-        let _ = tx.send(Some(serde_json::json!({"type": kind, "data": data}).to_string()));
+        let _ = tx.send(Some(
+            serde_json::json!({"type": kind, "data": data}).to_string(),
+        ));
     };
-    ev("execution_start", serde_json::json!({"prompt_id": id, "timestamp": 0}));
+    ev(
+        "execution_start",
+        serde_json::json!({"prompt_id": id, "timestamp": 0}),
+    );
     if st.drop_streams {
         let _ = tx.send(None);
         return false;
     }
-    ev("execution_cached", serde_json::json!({"nodes": [], "prompt_id": id}));
-    ev("executing", serde_json::json!({"node": "7", "display_node": "7", "prompt_id": id}));
+    ev(
+        "execution_cached",
+        serde_json::json!({"nodes": [], "prompt_id": id}),
+    );
+    ev(
+        "executing",
+        serde_json::json!({"node": "7", "display_node": "7", "prompt_id": id}),
+    );
     for v in 1..=steps {
-        ev("progress", serde_json::json!({"value": v, "max": steps, "prompt_id": id, "node": "7"}));
+        ev(
+            "progress",
+            serde_json::json!({"value": v, "max": steps, "prompt_id": id, "node": "7"}),
+        );
     }
     if failed {
         let (node, class, message) = st.fail_at.clone().unwrap();
-        ev("execution_error", serde_json::json!({"prompt_id": id, "node_id": node, "node_type": class, "exception_message": message, "exception_type": "RuntimeError", "traceback": []}));
+        ev(
+            "execution_error",
+            serde_json::json!({"prompt_id": id, "node_id": node, "node_type": class, "exception_message": message, "exception_type": "RuntimeError", "traceback": []}),
+        );
         return true;
     }
-    ev("executed", serde_json::json!({"node": "9", "display_node": "9", "output": {}, "prompt_id": id}));
-    ev("executing", serde_json::json!({"node": null, "prompt_id": id}));
-    ev("execution_success", serde_json::json!({"prompt_id": id, "timestamp": 0}));
+    ev(
+        "executed",
+        serde_json::json!({"node": "9", "display_node": "9", "output": {}, "prompt_id": id}),
+    );
+    ev(
+        "executing",
+        serde_json::json!({"node": null, "prompt_id": id}),
+    );
+    ev(
+        "execution_success",
+        serde_json::json!({"prompt_id": id, "timestamp": 0}),
+    );
     true
 }
 
@@ -726,7 +749,8 @@ pub fn comfyui(req: &Request, wrong_size: bool, state: &Mutex<Comfy>, paint: Pai
             // A run its client followed to the end is in the history at once; one that
             // nobody follows is still running when first asked.
             let followed = run_events(&st, client, &id, steps, failed);
-            st.prompts.insert(id.clone(), (files, usize::from(followed)));
+            st.prompts
+                .insert(id.clone(), (files, usize::from(followed)));
             json(serde_json::json!({"prompt_id": id, "number": 0, "node_errors": {}}))
         }
         ("GET", p) if p.starts_with("/history/") => {
