@@ -276,12 +276,5 @@ fn comfyui_plans_with_the_shipped_workflow() {
             .is_some_and(|(v, m)| v == m)
     });
     assert!(last_step, "{}", stderr(&o));
-    assert!(
-        state
-            .lock()
-            .unwrap()
-            .history_asked
-            .values()
-            .all(|&n| n == 1)
-    );
+    assert!(state.lock().unwrap().history_asked_each(|n| n == 1));
 }

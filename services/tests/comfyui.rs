@@ -106,11 +106,7 @@ fn without_ws_the_history_is_polled_and_the_images_come_back() {
     assert!(said.iter().all(|m| !m.contains("step")), "{said:?}");
     let st = state.lock().unwrap();
     assert_eq!(st.history_asked.len(), 2, "two requests of 2 + 1 images");
-    assert!(
-        st.history_asked.values().all(|&n| n >= 2),
-        "{:?}",
-        st.history_asked
-    );
+    assert!(st.history_asked_each(|n| n >= 2), "{:?}", st.history_asked);
     assert!(
         fake.seen.lock().unwrap().rejections.is_empty(),
         "{:?}",
@@ -132,15 +128,19 @@ fn a_validation_failure_names_the_node_and_the_value() {
 
 #[test]
 fn an_execution_error_names_the_node_and_the_exception() {
-    let (fake, state) = fake();
-    state.lock().unwrap().fail_at =
-        Some(("7".into(), "KSampler".into(), "CUDA out of memory".into()));
-    let mut g = generations(&fake, "sd15-inpainting.safetensors").unwrap();
-    let e = common::batch(&mut g, 1).err().unwrap().to_string();
-    assert!(
-        e.contains("node 7 (KSampler)") && e.contains("CUDA out of memory"),
-        "{e}"
-    );
+    for events in [false, true] {
+        let (fake, state) = server(events);
+        state.lock().unwrap().fail_at =
+            Some(("7".into(), "KSampler".into(), "CUDA out of memory".into()));
+        let mut g = generations(&fake, "sd15-inpainting.safetensors").unwrap();
+        let e = common::batch(&mut g, 1).err().unwrap().to_string();
+        assert!(
+            e.contains("node 7 (KSampler)") && e.contains("CUDA out of memory"),
+            "{e}"
+        );
+        // Over `/ws` the error comes with the events: the history is never asked.
+        assert_eq!(state.lock().unwrap().history_asked.is_empty(), events);
+    }
 }
 
 #[test]
@@ -177,27 +177,9 @@ fn with_ws_a_run_is_followed_step_by_step_and_the_history_asked_once() {
     }
     let st = state.lock().unwrap();
     assert_eq!(st.history_asked.len(), 2);
-    assert!(
-        st.history_asked.values().all(|&n| n == 1),
-        "{:?}",
-        st.history_asked
-    );
+    assert!(st.history_asked_each(|n| n == 1), "{:?}", st.history_asked);
     assert_eq!(st.sockets.len(), 2, "each request its own client id");
     assert!(fake.seen.lock().unwrap().rejections.is_empty());
-}
-
-#[test]
-fn with_ws_an_execution_error_is_named_without_asking_the_history() {
-    let (fake, state) = server(true);
-    state.lock().unwrap().fail_at =
-        Some(("7".into(), "KSampler".into(), "CUDA out of memory".into()));
-    let mut g = generations(&fake, "sd15-inpainting.safetensors").unwrap();
-    let e = common::batch(&mut g, 1).err().unwrap().to_string();
-    assert!(
-        e.contains("node 7 (KSampler)") && e.contains("CUDA out of memory"),
-        "{e}"
-    );
-    assert!(state.lock().unwrap().history_asked.is_empty());
 }
 
 #[test]
@@ -213,12 +195,5 @@ fn a_stream_that_breaks_mid_run_leaves_the_run_to_polling() {
             .any(|m| m.contains("/ws broke") && m.contains("polling /history")),
         "{said:?}"
     );
-    assert!(
-        state
-            .lock()
-            .unwrap()
-            .history_asked
-            .values()
-            .all(|&n| n >= 2)
-    );
+    assert!(state.lock().unwrap().history_asked_each(|n| n >= 2));
 }

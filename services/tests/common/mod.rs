@@ -451,6 +451,13 @@ pub struct Comfy {
     pub history_asked: std::collections::HashMap<String, usize>,
 }
 
+impl Comfy {
+    /// Whether the history was asked about every prompt a number of times that `ok` takes.
+    pub fn history_asked_each(&self, ok: impl Fn(usize) -> bool) -> bool {
+        self.history_asked.values().all(|&n| ok(n))
+    }
+}
+
 /// `GET /ws?clientId=`: checks the handshake as ComfyUI's aiohttp server does, answers 101,
 /// sends the initial `status`, then the events that `/prompt` queues for this client.
 pub fn comfyui_events(req: &Request, mut stream: TcpStream, state: &Mutex<Comfy>) {
