@@ -31,6 +31,10 @@ pub struct PortSpec {
     pub type_version: u16,
     /// Renders an encoded payload of this port's type for humans (divergence reports).
     pub describe: fn(&[u8]) -> String,
+    /// An output whose messages leave as they are sent, not when the reaction ends; an
+    /// input whose messages each start a reaction as they arrive, before their time is
+    /// complete, when it is the node's only trigger (see [`PortSpec::streamed`]).
+    pub streamed: bool,
 }
 
 impl PortSpec {
@@ -40,6 +44,18 @@ impl PortSpec {
             type_name: P::TYPE_NAME,
             type_version: P::VERSION,
             describe: describe_payload::<P>,
+            streamed: false,
+        }
+    }
+
+    /// Streamed: for work that arrives in parts (a generator's candidates). Each message
+    /// of a streamed input is still its own reaction, in the order sent, with the other
+    /// inputs' values complete for its time: the streaming changes when a reaction runs,
+    /// never what it sees.
+    pub fn streamed(self) -> PortSpec {
+        PortSpec {
+            streamed: true,
+            ..self
         }
     }
 
@@ -334,6 +350,9 @@ pub struct Reaction<'a> {
     pub outputs: &'a [PortSpec],
     /// Where `send` puts (output index, payload); the runtime stamps and delivers them.
     pub sent: &'a mut Vec<(usize, EncodedPayload)>,
+    /// Delivers a streamed output's message at once; without it, streamed outputs wait in
+    /// `sent` like the others. A failure (downstream gone) is the runtime's to report.
+    pub deliver: Option<&'a mut dyn FnMut(usize, EncodedPayload) -> Result<(), ()>>,
     /// Called on every input read and send; the runtime's schedule-perturbation tests hook
     /// random sleeps in here.
     pub hook: Option<&'a mut dyn FnMut()>,
@@ -453,8 +472,16 @@ impl<'a> Context<'a> {
             )));
         }
         let encoded = dallebot_shm::encode(payload).map_err(|e| out_err(e.to_string()))?;
-        self.r.sent.push((index, encoded));
-        Ok(())
+        let streamed = port.streamed;
+        match self.r.deliver.as_mut().filter(|_| streamed) {
+            Some(deliver) => {
+                deliver(index, encoded).map_err(|()| out_err("it could not be delivered".into()))
+            }
+            None => {
+                self.r.sent.push((index, encoded));
+                Ok(())
+            }
+        }
     }
 }
 
@@ -479,6 +506,7 @@ mod tests {
             inputs,
             outputs,
             sent,
+            deliver: None,
             hook: None,
         }
     }

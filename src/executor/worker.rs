@@ -16,6 +16,8 @@ use std::time::{Duration, Instant};
 
 struct InputState {
     spec: Input,
+    /// Each message reacts as it arrives (a streamed port, the node's only trigger).
+    streamed: bool,
     rx: Option<Receiver<Event>>,
     /// (delivery time, message); delivery time differs from the header for feedback.
     queue: VecDeque<(Time, Message)>,
@@ -69,6 +71,8 @@ pub(super) struct Worker {
     outputs: Outputs,
     chaos: Chaos,
     progress: Arc<Progress>,
+    /// The time of the last reactions and how many there were.
+    reacted: Option<(Time, u32)>,
 }
 
 impl Worker {
@@ -85,6 +89,7 @@ impl Worker {
             outputs,
             chaos,
             progress,
+            reacted: None,
         }
     }
 
@@ -106,8 +111,18 @@ impl Worker {
     ) -> Result<(), RunError> {
         self.chaos.perturb();
         let mut sent = Vec::new();
-        let chaos = &mut self.chaos;
-        let mut hook = || chaos.perturb();
+        // Both the schedule perturbation and a streamed output's delivery need the chaos.
+        let chaos = std::cell::RefCell::new(&mut self.chaos);
+        let outputs = &mut self.outputs;
+        let mut streamed: (u64, Option<RunError>) = (0, None);
+        let mut hook = || chaos.borrow_mut().perturb();
+        let mut deliver = |output: usize, payload| {
+            let r = outputs.emit(output, time, payload, &mut chaos.borrow_mut());
+            streamed.0 += 1;
+            r.map_err(|e| {
+                streamed.1.get_or_insert(e);
+            })
+        };
         let result = op.react(&mut Context::new(Reaction {
             node_id: &self.node.id,
             time,
@@ -117,14 +132,19 @@ impl Worker {
             inputs,
             outputs: &self.node.spec.outputs,
             sent: &mut sent,
+            deliver: Some(&mut deliver),
             hook: Some(&mut hook),
         }));
+        // A delivery that failed is the cause of whatever the operator made of it.
+        if let Some(e) = streamed.1 {
+            return Err(e);
+        }
         result.map_err(|error| RunError::Reaction {
             node: self.node.id.clone(),
             time,
             error,
         })?;
-        let n = sent.len() as u64;
+        let n = sent.len() as u64 + streamed.0;
         for (output, payload) in sent {
             self.outputs.emit(output, time, payload, &mut self.chaos)?;
         }
@@ -197,6 +217,16 @@ impl Worker {
     }
 
     pub(super) fn reactive(mut self, rxs: Vec<Option<Receiver<Event>>>) -> NodeDone {
+        // A streamed input reacts as each message arrives only as the node's one trigger:
+        // with two, which came first would decide the order of the reactions.
+        let triggers = self
+            .node
+            .inputs
+            .iter()
+            .filter(|i| i.trigger != Trigger::Latched)
+            .count();
+        let ports = &self.node.spec.inputs;
+        let streamed_port = |name: &str| ports.iter().any(|p| p.name == name && p.streamed);
         let mut inputs: Vec<InputState> = self
             .node
             .inputs
@@ -204,6 +234,10 @@ impl Worker {
             .cloned()
             .zip(rxs)
             .map(|(spec, rx)| InputState {
+                streamed: triggers == 1
+                    && spec.trigger != Trigger::Latched
+                    && spec.feedback.is_none()
+                    && streamed_port(&spec.name),
                 // A feedback edge never carries iteration 0: its frontier starts past it,
                 // which is what lets a loop make its first round.
                 frontier: if spec.feedback.is_some() {
@@ -274,7 +308,8 @@ impl Worker {
             // Nothing can come back before the node has reacted at all.
             (Some(_), None) => true,
             (Some(_), Some(l)) if l.t != time.t => Self::settled(i, last),
-            _ => i.frontier > time,
+            // A streamed input's queued messages at `time` are ready as they are.
+            _ => i.frontier > time || i.streamed,
         });
         ready.then_some(time)
     }
@@ -320,7 +355,13 @@ impl Worker {
             })
             .collect();
         let reactions = reactions_at(&self.node.id, inputs, at_time, time)?;
-        for (index, r) in (0u32..).zip(reactions) {
+        // A streamed input reacts at one time more than once: the indices go on.
+        let first = match self.reacted {
+            Some((t, n)) if t == time => n,
+            _ => 0,
+        };
+        self.reacted = Some((time, first + reactions.len() as u32));
+        for (index, r) in (first..).zip(reactions) {
             let slots: Vec<InputSlot<'_>> = r
                 .iter()
                 .map(|(name, m)| InputSlot {
