@@ -448,8 +448,82 @@ mod tests {
         }
     }
 
+    /// Consumer reactions so far, and whether the producer waits for the first.
+    static SEEN: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    static GATED: AtomicBool = AtomicBool::new(false);
+
+    /// Sends three parts per tick on a streamed output; gated, it waits after the first
+    /// until the consumer has reacted to it (which only a streamed input can do).
+    struct Parts;
+    impl Operator for Parts {
+        fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+            let n = ctx.require::<u64>("n")?;
+            for part in 0..3 {
+                let before = SEEN.load(Ordering::SeqCst);
+                ctx.send("part", &(n * 10 + part))?;
+                if part == 0 && GATED.load(Ordering::SeqCst) {
+                    let start = Instant::now();
+                    while SEEN.load(Ordering::SeqCst) == before {
+                        if start.elapsed() > Duration::from_secs(10) {
+                            return Err(OperatorError::Failed(
+                                "the consumer did not react to the first part".into(),
+                            ));
+                        }
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                }
+            }
+            Ok(())
+        }
+    }
+
+    /// Forwards each part with a number of its reaction's randomness (which depends on
+    /// the reaction's index).
+    struct Seen;
+    impl Operator for Seen {
+        fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+            use rand::Rng;
+            let part = ctx.require::<u64>("part")?;
+            let _: u64 = ctx.require("n")?;
+            let r: u32 = ctx.rng().random_range(0..1000);
+            SEEN.fetch_add(1, Ordering::SeqCst);
+            ctx.send("out", &(part as f64 + r as f64 / 1000.0))
+        }
+    }
+
     fn registry() -> Registry {
         let mut r = crate::registry();
+        let seen = |streamed: bool| {
+            let part = PortSpec::of::<u64>("part");
+            vec![
+                if streamed { part.streamed() } else { part },
+                PortSpec::of::<u64>("n"),
+            ]
+        };
+        r.register(OperatorSpec {
+            name: "parts",
+            summary: "test",
+            inputs: vec![PortSpec::of::<u64>("n")],
+            outputs: vec![PortSpec::of::<u64>("part").streamed()],
+            params: vec![],
+            build: |_| Ok(Box::new(Parts)),
+        })
+        .register(OperatorSpec {
+            name: "seen_streamed",
+            summary: "test",
+            inputs: seen(true),
+            outputs: vec![PortSpec::of::<f64>("out")],
+            params: vec![],
+            build: |_| Ok(Box::new(Seen)),
+        })
+        .register(OperatorSpec {
+            name: "seen_plain",
+            summary: "test",
+            inputs: seen(false),
+            outputs: vec![PortSpec::of::<f64>("out")],
+            params: vec![],
+            build: |_| Ok(Box::new(Seen)),
+        });
         r.register(OperatorSpec {
             name: "twice",
             summary: "test",
@@ -481,6 +555,26 @@ mod tests {
             .iter()
             .map(|m| (m.header.time, m.decode::<f64>().unwrap()))
             .collect()
+    }
+
+    #[test]
+    fn a_streamed_input_reacts_to_each_part_as_it_arrives_and_sees_the_same() {
+        let text = |seen: &str| {
+            format!(
+                "{TICKS}  - id: p\n    operator: parts\n    inputs:\n      n: {{ from: tick/n }}\n  - id: s\n    operator: {seen}\n    inputs:\n      part: {{ from: p/part }}\n      n: {{ from: tick/n, trigger: latched }}\n"
+            )
+        };
+        // Gated: the producer's reaction cannot end before the consumer reacted.
+        GATED.store(true, Ordering::SeqCst);
+        let streamed = run_text(&text("seen_streamed"));
+        GATED.store(false, Ordering::SeqCst);
+        let streamed = values(&streamed.unwrap(), "s/out");
+        let plain = values(&run_text(&text("seen_plain")).unwrap(), "s/out");
+        assert_eq!(streamed.len(), 12);
+        // The same reactions, the same indices (the randomness), the same order.
+        assert_eq!(streamed, plain);
+        let parts: Vec<u64> = streamed.iter().map(|(_, v)| *v as u64).collect();
+        assert_eq!(parts, [0, 1, 2, 10, 11, 12, 20, 21, 22, 30, 31, 32]);
     }
 
     #[test]
