@@ -102,6 +102,32 @@ impl Generations {
         count: usize,
         seed: u64,
     ) -> Result<Vec<Generated>, ServiceError> {
+        let mut out: Vec<(usize, Vec<Generated>)> = Vec::new();
+        self.batch_each(
+            prompt,
+            image,
+            editable,
+            count,
+            seed,
+            &mut |first, _, images| out.push((first, images)),
+        )?;
+        out.sort_by_key(|(first, _)| *first);
+        Ok(out.into_iter().flat_map(|(_, images)| images).collect())
+    }
+
+    /// [`Generations::batch`], handing each request's images to `arrived(first, of,
+    /// images)` as they come (the cache's first, then the service's in the order they
+    /// are answered): `first` is the index of the request's first image in the batch,
+    /// `of` the batch's size (smaller than `count` when the budget cut it).
+    pub fn batch_each(
+        &mut self,
+        prompt: &str,
+        image: &RgbImage,
+        editable: &GrayImage,
+        count: usize,
+        seed: u64,
+        arrived: &mut dyn FnMut(usize, usize, Vec<Generated>),
+    ) -> Result<(), ServiceError> {
         let start = Instant::now();
         let per = self.per_request.max(1) as usize;
         let mut requests: Vec<(u64, u32, String)> = Vec::new();
@@ -121,7 +147,7 @@ impl Generations {
             ]);
             requests.push((s, n, key));
         }
-        let mut out: Vec<Option<Vec<Generated>>> = requests
+        let cached: Vec<Option<Vec<Generated>>> = requests
             .iter()
             .map(|(_, _, key)| self.cached(key, image, editable))
             .collect();
@@ -130,41 +156,73 @@ impl Generations {
         let mut asked = Vec::new();
         for (k, r) in requests.iter().enumerate() {
             let left = self.max_images.saturating_sub(self.counters.requested);
-            if out[k].is_some() || left == 0 {
+            if cached[k].is_some() || left == 0 {
                 continue;
             }
             let n = r.1.min(left as u32);
             self.counters.requested += n as usize;
             asked.push((k, n));
         }
-        if asked.is_empty() && out.iter().any(Option::is_none) {
+        if asked.is_empty() && cached.iter().any(Option::is_none) {
             return Err(ServiceError::Budget {
                 limit: self.max_images,
                 used: self.counters.requested,
             });
         }
-        let answers = self.ask(prompt, image, editable, &requests, &asked, start);
-        let mut first_error = None;
-        for ((k, n), answer) in asked.iter().zip(answers) {
-            match answer {
-                Ok(images) => {
-                    // A request the budget cut short is not the request its key names.
-                    if let Some(c) = self.cache.as_ref().filter(|_| *n == requests[*k].1) {
-                        let plain: Vec<RgbImage> = images.iter().map(|g| g.image.clone()).collect();
-                        c.put(&requests[*k].2, &plain)?;
-                    }
-                    out[*k] = Some(images);
-                }
-                Err(e) => {
-                    self.counters.failed += *n as usize;
-                    first_error.get_or_insert(e);
-                }
+        // Where each request's images go in the batch: request order, whatever the arrival.
+        let mut first = vec![0; requests.len()];
+        let mut of = 0;
+        for (k, c) in cached.iter().enumerate() {
+            first[k] = of;
+            of += match c {
+                Some(images) => images.len(),
+                None => asked
+                    .iter()
+                    .find(|(a, _)| *a == k)
+                    .map_or(0, |(_, n)| *n as usize),
+            };
+        }
+        for (k, images) in cached.into_iter().enumerate() {
+            if let Some(images) = images {
+                arrived(first[k], of, images);
             }
         }
-        if let Some(e) = first_error {
-            return Err(e);
-        }
-        Ok(out.into_iter().flatten().flatten().collect())
+        let mut first_error = None;
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::scope(|s| {
+            let generator = self.generator.as_ref();
+            let concurrency = self.concurrency;
+            ask(
+                s,
+                generator,
+                concurrency,
+                (prompt, image, editable),
+                &requests,
+                &asked,
+                start,
+                tx,
+            );
+            for (k, n, answer) in rx {
+                match answer {
+                    Ok(images) => {
+                        // A request the budget cut short is not the request its key names.
+                        if let Some(c) = self.cache.as_ref().filter(|_| n == requests[k].1) {
+                            let plain: Vec<RgbImage> =
+                                images.iter().map(|g| g.image.clone()).collect();
+                            if let Err(e) = c.put(&requests[k].2, &plain) {
+                                first_error.get_or_insert(e);
+                            }
+                        }
+                        arrived(first[k], of, images);
+                    }
+                    Err(e) => {
+                        self.counters.failed += n as usize;
+                        first_error.get_or_insert(e);
+                    }
+                }
+            }
+        });
+        first_error.map_or(Ok(()), Err)
     }
 
     fn cached(
@@ -190,61 +248,69 @@ impl Generations {
                 .collect(),
         )
     }
+}
 
-    /// Runs the `asked` requests, `concurrency` at a time.
-    fn ask(
-        &self,
-        prompt: &str,
-        image: &RgbImage,
-        editable: &GrayImage,
-        requests: &[(u64, u32, String)],
-        asked: &[(usize, u32)],
-        start: Instant,
-    ) -> Vec<Result<Vec<Generated>, ServiceError>> {
-        let generator = self.generator.as_ref();
-        let one = |&(k, n): &(usize, u32)| {
-            let job = Job {
-                prompt,
-                image,
-                editable,
-                n,
-                seed: requests[k].0,
-            };
-            let images = generator.generate(&job)?;
-            if images.len() != n as usize
-                || images.iter().any(|i| i.dimensions() != image.dimensions())
-            {
-                return Err(ServiceError::malformed(
-                    generator.service(),
-                    format!("asked for {n} images, got {}", images.len()),
-                ));
-            }
-            let seconds = start.elapsed().as_secs_f64();
-            Ok(images
-                .into_iter()
-                .map(|mut i| Generated {
-                    kept_changed: canvas::paste_kept(&mut i, image, editable),
-                    image: i,
-                    cached: false,
-                    seconds,
-                })
-                .collect())
+/// Runs the `asked` requests on `concurrency` threads of `scope`, each taking the next
+/// request when it is done with one, and sends (request, images asked, answer) to `tx`
+/// as each is answered.
+#[allow(clippy::too_many_arguments)]
+fn ask<'s, 'e>(
+    scope: &'s std::thread::Scope<'s, 'e>,
+    generator: &'s dyn Generator,
+    concurrency: usize,
+    (prompt, image, editable): (&'s str, &'s RgbImage, &'s GrayImage),
+    requests: &'s [(u64, u32, String)],
+    asked: &'s [(usize, u32)],
+    start: Instant,
+    tx: std::sync::mpsc::Sender<(usize, u32, Result<Vec<Generated>, ServiceError>)>,
+) {
+    let one = move |k: usize, n: u32| {
+        let job = Job {
+            prompt,
+            image,
+            editable,
+            n,
+            seed: requests[k].0,
         };
-        let mut out = Vec::with_capacity(asked.len());
-        for wave in asked.chunks(self.concurrency.max(1)) {
-            std::thread::scope(|s| {
-                let running: Vec<_> = wave.iter().map(|r| s.spawn(move || one(r))).collect();
-                for h in running {
-                    out.push(h.join().unwrap_or_else(|_| {
+        let images = generator.generate(&job)?;
+        if images.len() != n as usize || images.iter().any(|i| i.dimensions() != image.dimensions())
+        {
+            return Err(ServiceError::malformed(
+                generator.service(),
+                format!("asked for {n} images, got {}", images.len()),
+            ));
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        Ok(images
+            .into_iter()
+            .map(|mut i| Generated {
+                kept_changed: canvas::paste_kept(&mut i, image, editable),
+                image: i,
+                cached: false,
+                seconds,
+            })
+            .collect())
+    };
+    let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    for _ in 0..concurrency.clamp(1, asked.len().max(1)) {
+        let (tx, next) = (tx.clone(), next.clone());
+        scope.spawn(move || {
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&(k, n)) = asked.get(i) else { return };
+                // A panic in a client is this request's failure, not the run's crash.
+                let answer = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| one(k, n)))
+                    .unwrap_or_else(|_| {
                         Err(ServiceError::setup(
                             generator.service(),
                             "a request's thread panicked",
                         ))
-                    }));
+                    });
+                if tx.send((k, n, answer)).is_err() {
+                    return;
                 }
-            });
-        }
-        out
+            }
+        });
     }
 }
 
