@@ -93,7 +93,6 @@ nodes:
       info: { from: camera/info, trigger: latched }
       described: { from: describe/described, trigger: latched }
       prompted: { from: prompt/prompted, trigger: latched }
-      candidates: { from: imagine/candidates, trigger: latched }
       selected: { from: select/selected, trigger: latched }
       transforms: { from: pose/transforms, trigger: latched }
       layout: { from: layout/layout, trigger: latched }

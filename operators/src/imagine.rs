@@ -73,6 +73,15 @@ pub enum ImagineError {
     Files(String),
 }
 
+/// Candidates `first..first + candidates.len()` of a batch of `of`.
+pub struct Part {
+    pub first: usize,
+    pub of: usize,
+    pub candidates: Vec<Candidate>,
+    /// What the run had cost when they arrived.
+    pub cost: Option<crate::messages::Cost>,
+}
+
 /// A source of goal images.
 pub trait Imaginer {
     fn imagine(
@@ -85,6 +94,24 @@ pub trait Imaginer {
     /// each candidate and why); a source that cannot draw again says so.
     fn again(&self, rejected: &[(usize, String)]) -> Result<(), ImagineError> {
         let _ = rejected;
+        Ok(())
+    }
+
+    /// The batch as it arrives, each [`Part`] in the order the parts come. One part of
+    /// everything unless the source draws in parts.
+    fn imagine_each(
+        &mut self,
+        request: &Request,
+        rng: &mut dyn rand::RngCore,
+        arrived: &mut dyn FnMut(Part),
+    ) -> Result<(), ImagineError> {
+        let candidates = self.imagine(request, rng)?;
+        arrived(Part {
+            first: 0,
+            of: candidates.len(),
+            candidates,
+            cost: self.cost(),
+        });
         Ok(())
     }
 
@@ -150,50 +177,55 @@ impl Imaginer for dallebot_services::Generations {
         req: &Request,
         rng: &mut dyn rand::RngCore,
     ) -> Result<Vec<Candidate>, ImagineError> {
+        let mut parts = Vec::new();
+        self.imagine_each(req, rng, &mut |part| parts.push(part))?;
+        parts.sort_by_key(|p| p.first);
+        Ok(parts.into_iter().flat_map(|p| p.candidates).collect())
+    }
+
+    /// Each request's candidates as the service answers it.
+    fn imagine_each(
+        &mut self,
+        req: &Request,
+        rng: &mut dyn rand::RngCore,
+        arrived: &mut dyn FnMut(Part),
+    ) -> Result<(), ImagineError> {
         let m = req.mask;
         let editable = image::GrayImage::from_fn(m.width, m.height, |u, v| {
             image::Luma([if m.editable(u, v) { 255 } else { 0 }])
         });
         let seed = rng.next_u64();
         let start = std::time::Instant::now();
-        let out = self.batch(req.prompt, req.initial, &editable, req.count, seed);
+        let (mut images, mut cached) = (0, 0);
+        let max_images = self.max_images;
+        let out = self.batch_each(
+            req.prompt,
+            req.initial,
+            &editable,
+            req.count,
+            seed,
+            &mut |first, of, part, counters| {
+                images += part.len();
+                cached += part.iter().filter(|g| g.cached).count();
+                arrived(Part {
+                    first,
+                    of,
+                    candidates: part.into_iter().map(service_candidate).collect(),
+                    cost: Some(cost(counters, max_images)),
+                });
+            },
+        );
         // What the run costs so far, also when the batch failed.
         let c = self.counters;
         eprintln!(
-            "imagine: {}: {} images in {:.1} s ({} from the cache); this run asked for {} of at most {}, {} failed",
+            "imagine: {}: {images} images in {:.1} s ({cached} from the cache); this run asked for {} of at most {}, {} failed",
             self.name(),
-            out.as_ref().map_or(0, Vec::len),
             start.elapsed().as_secs_f64(),
-            out.as_ref()
-                .map_or(0, |o| o.iter().filter(|g| g.cached).count()),
             c.requested,
             self.max_images,
             c.failed
         );
-        Ok(out?
-            .into_iter()
-            .map(|c| {
-                // Its time (or the cache) is shown in the report. A service is a source of
-                // the world, so a replay takes these from the recording and stays exact.
-                let mut arrangement = if c.cached {
-                    "from the cache".to_owned()
-                } else {
-                    format!("arrived after {:.1} s", c.seconds)
-                };
-                if c.kept_changed > REPAINT_TOLERANCE {
-                    arrangement.push_str(&format!(
-                        ", kept region repainted ({:.0} grey levels on average; pasted back)",
-                        c.kept_changed
-                    ));
-                }
-                Candidate {
-                    arrangement,
-                    injected_failure: None,
-                    drawn: Vec::new(),
-                    image: c.image,
-                }
-            })
-            .collect())
+        Ok(out?)
     }
 
     fn name(&self) -> String {
@@ -201,13 +233,40 @@ impl Imaginer for dallebot_services::Generations {
     }
 
     fn cost(&self) -> Option<crate::messages::Cost> {
-        let n = |x: usize| u32::try_from(x).unwrap_or(u32::MAX);
-        Some(crate::messages::Cost {
-            requested: n(self.counters.requested),
-            cached: n(self.counters.cached),
-            failed: n(self.counters.failed),
-            limit: n(self.max_images),
-        })
+        Some(cost(&self.counters, self.max_images))
+    }
+}
+
+fn cost(c: &dallebot_services::Counters, limit: usize) -> crate::messages::Cost {
+    let n = |x: usize| u32::try_from(x).unwrap_or(u32::MAX);
+    crate::messages::Cost {
+        requested: n(c.requested),
+        cached: n(c.cached),
+        failed: n(c.failed),
+        limit: n(limit),
+    }
+}
+
+/// A service's image as a candidate: its time (or the cache) is shown in the report. A
+/// service is a source of the world, so a replay takes these from the recording and
+/// stays exact.
+fn service_candidate(g: dallebot_services::Generated) -> Candidate {
+    let mut arrangement = if g.cached {
+        "from the cache".to_owned()
+    } else {
+        format!("arrived after {:.1} s", g.seconds)
+    };
+    if g.kept_changed > REPAINT_TOLERANCE {
+        arrangement.push_str(&format!(
+            ", kept region repainted ({:.0} grey levels on average; pasted back)",
+            g.kept_changed
+        ));
+    }
+    Candidate {
+        arrangement,
+        injected_failure: None,
+        drawn: Vec::new(),
+        image: g.image,
     }
 }
 

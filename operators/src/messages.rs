@@ -57,11 +57,15 @@ pub struct Prompted {
     pub mask: InpaintMask,
 }
 
-/// A batch of generated goal images.
+/// A batch of generated goal images, or the part of one that has arrived: images
+/// `first..first + images.len()` of `of`. A service's candidates come in parts, as its
+/// requests are answered, so that selection can start on them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Candidates {
     /// 0 for the first batch, then one more per resampling.
     pub attempt: u32,
+    pub first: u32,
+    pub of: u32,
     /// PNG bytes of each image (kept small in recordings; decoded where needed).
     pub images: Vec<Vec<u8>>,
     pub arrangements: Vec<String>,
@@ -98,11 +102,18 @@ pub struct Selected {
     pub attempt: u32,
     pub verdicts: Vec<Verdict>,
     pub chosen: usize,
-    /// PNG of the chosen goal image.
-    pub goal: Vec<u8>,
+    /// The whole batch the verdicts are about.
+    pub candidates: Candidates,
     pub goal_objects: Vec<Seen>,
     /// For each real object, its generated match.
     pub matches: Vec<Option<usize>>,
+}
+
+impl Selected {
+    /// PNG of the chosen goal image.
+    pub fn goal(&self) -> &[u8] {
+        &self.candidates.images[self.chosen]
+    }
 }
 
 /// Pose estimation's result per real object [III-E].
@@ -158,7 +169,7 @@ dallebot_shm::bincode_payload!(
     Prompted => "dallebot/prompted";
     Candidates => "dallebot/candidates", 2;
     Resample => "dallebot/resample";
-    Selected => "dallebot/selected";
+    Selected => "dallebot/selected", 2;
     Transforms => "dallebot/transforms";
     Layout => "dallebot/layout";
     Projected => "dallebot/projected";
@@ -271,7 +282,16 @@ mod tests {
                 verdict(None),
             ],
             chosen: 2,
-            goal: vec![1, 2, 3],
+            candidates: Candidates {
+                attempt: 1,
+                first: 0,
+                of: 3,
+                images: vec![vec![1], vec![2], vec![1, 2, 3]],
+                arrangements: vec![String::new(); 3],
+                injected_failures: vec![None; 3],
+                generator: "procedural (offline)".into(),
+                cost: None,
+            },
             goal_objects: Vec::new(),
             matches: vec![Some(0)],
         };

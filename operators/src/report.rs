@@ -17,7 +17,6 @@ pub struct Parts {
     pub info: CameraInfo,
     pub described: Described,
     pub prompted: Prompted,
-    pub candidates: Candidates,
     pub selected: Selected,
     pub transforms: Transforms,
     pub layout: Layout,
@@ -291,7 +290,7 @@ fn prompt_html(p: &Parts, s: &mut String) {
 /// Every candidate of the last batch with its verdict.
 fn candidates_html(p: &Parts, s: &mut String) {
     let (w, h) = p.initial.dimensions();
-    let c = &p.candidates;
+    let c = &p.selected.candidates;
     let _ = write!(s, "<h2>Candidates (batch {})</h2>", c.attempt);
     let _ = write!(s, "<p>Generator: {}", escape(&c.generator));
     if let Some(cost) = c.cost {
@@ -302,7 +301,7 @@ fn candidates_html(p: &Parts, s: &mut String) {
         );
     }
     s.push_str(".</p>");
-    for (k, img) in p.candidates.images.iter().enumerate() {
+    for (k, img) in c.images.iter().enumerate() {
         let v = p.selected.verdicts.iter().find(|v| v.candidate == k);
         let verdict = match v.and_then(|v| v.rejected.as_ref()) {
             Some(r) => format!("rejected: {r}"),
@@ -316,7 +315,7 @@ fn candidates_html(p: &Parts, s: &mut String) {
                 }
             ),
         };
-        let injected = p.candidates.injected_failures[k]
+        let injected = c.injected_failures[k]
             .as_ref()
             .map_or(String::new(), |f| format!(" (deliberate defect: {f})"));
         s.push_str(&figure(
@@ -324,10 +323,7 @@ fn candidates_html(p: &Parts, s: &mut String) {
             w,
             h,
             &[],
-            &format!(
-                "{k}: {} — {verdict}{injected}",
-                p.candidates.arrangements[k]
-            ),
+            &format!("{k}: {} — {verdict}{injected}", c.arrangements[k]),
         ));
     }
 }
@@ -349,7 +345,7 @@ fn goal_html(p: &Parts, s: &mut String) {
         })
         .collect();
     s.push_str(&figure(
-        &p.selected.goal,
+        p.selected.goal(),
         w,
         h,
         &goal_marks,
@@ -496,7 +492,7 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     std::fs::write(&path, html(p))
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("goal.png");
-    std::fs::write(&path, &p.selected.goal)
+    std::fs::write(&path, p.selected.goal())
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("summary.txt");
     std::fs::write(&path, summary(p))

@@ -109,14 +109,14 @@ impl Generations {
             editable,
             count,
             seed,
-            &mut |first, _, images| out.push((first, images)),
+            &mut |first, _, images, _| out.push((first, images)),
         )?;
         out.sort_by_key(|(first, _)| *first);
         Ok(out.into_iter().flat_map(|(_, images)| images).collect())
     }
 
     /// [`Generations::batch`], handing each request's images to `arrived(first, of,
-    /// images)` as they come (the cache's first, then the service's in the order they
+    /// images, counters)` as they come (the cache's first, then the service's in the order they
     /// are answered): `first` is the index of the request's first image in the batch,
     /// `of` the batch's size (smaller than `count` when the budget cut it).
     pub fn batch_each(
@@ -126,7 +126,7 @@ impl Generations {
         editable: &GrayImage,
         count: usize,
         seed: u64,
-        arrived: &mut dyn FnMut(usize, usize, Vec<Generated>),
+        arrived: &mut dyn FnMut(usize, usize, Vec<Generated>, &Counters),
     ) -> Result<(), ServiceError> {
         let start = Instant::now();
         let per = self.per_request.max(1) as usize;
@@ -184,7 +184,7 @@ impl Generations {
         }
         for (k, images) in cached.into_iter().enumerate() {
             if let Some(images) = images {
-                arrived(first[k], of, images);
+                arrived(first[k], of, images, &self.counters);
             }
         }
         let mut first_error = None;
@@ -213,7 +213,7 @@ impl Generations {
                                 first_error.get_or_insert(e);
                             }
                         }
-                        arrived(first[k], of, images);
+                        arrived(first[k], of, images, &self.counters);
                     }
                     Err(e) => {
                         self.counters.failed += n as usize;

@@ -61,16 +61,30 @@ impl Operator for ImagineNode {
             metres_per_pixel: info.metres_per_pixel,
             count: self.count,
         };
-        let drawn = self.imaginer.imagine(&req, ctx.rng()).map_err(failed)?;
-        let batch = Candidates {
-            attempt,
-            images: drawn.iter().map(|c| png(&c.image)).collect(),
-            arrangements: drawn.iter().map(|c| c.arrangement.clone()).collect(),
-            injected_failures: drawn.iter().map(|c| c.injected_failure.clone()).collect(),
-            generator: self.imaginer.name(),
-            cost: self.imaginer.cost(),
-        };
-        ctx.send("candidates", &batch)
+        // Each part goes out as it arrives (a streamed output), so that selection starts
+        // on it; the randomness is this reaction's either way.
+        let mut rng = ctx.rng().clone();
+        let generator = self.imaginer.name();
+        let mut sent = Ok(());
+        self.imaginer
+            .imagine_each(&req, &mut rng, &mut |part| {
+                let c = &part.candidates;
+                let message = Candidates {
+                    attempt,
+                    first: part.first as u32,
+                    of: part.of as u32,
+                    images: c.iter().map(|c| png(&c.image)).collect(),
+                    arrangements: c.iter().map(|c| c.arrangement.clone()).collect(),
+                    injected_failures: c.iter().map(|c| c.injected_failure.clone()).collect(),
+                    generator: generator.clone(),
+                    cost: part.cost,
+                };
+                if sent.is_ok() {
+                    sent = ctx.send("candidates", &message);
+                }
+            })
+            .map_err(failed)?;
+        sent
     }
 }
 
@@ -256,13 +270,65 @@ struct SelectNode {
     segmenter: Arc<dyn Segmenter>,
     describer: Arc<dyn Describer>,
     weights: select::MatchWeights,
+    /// The batch arriving: its parts so far, each with its candidates' objects.
+    batch: Vec<(Candidates, Vec<Vec<select::Seen>>)>,
 }
 
-impl Operator for SelectNode {
-    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let c: Candidates = ctx.require("candidates")?;
-        let d: Described = ctx.require("described")?;
-        let initial = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+/// The parts of one batch (in the order they arrived) as one, in candidate order.
+fn assemble(
+    mut parts: Vec<(Candidates, Vec<Vec<select::Seen>>)>,
+) -> (Candidates, Vec<Vec<select::Seen>>) {
+    // The cost when the last part arrived.
+    let cost = parts.last().and_then(|(c, _)| c.cost);
+    parts.sort_by_key(|(c, _)| c.first);
+    let mut parts = parts.into_iter();
+    let (first, mut seen) = parts.next().expect("a batch has a part");
+    let mut all = Candidates {
+        first: 0,
+        cost,
+        ..first
+    };
+    for (c, objects) in parts {
+        all.images.extend(c.images);
+        all.arrangements.extend(c.arrangements);
+        all.injected_failures.extend(c.injected_failures);
+        seen.extend(objects);
+    }
+    (all, seen)
+}
+
+impl SelectNode {
+    /// Takes a part of the batch and analyses its candidates; the whole batch once it is in.
+    fn arrive(
+        &mut self,
+        c: Candidates,
+        d: &Described,
+        initial: &image::RgbImage,
+    ) -> Result<Option<(Candidates, Vec<Vec<select::Seen>>)>, OperatorError> {
+        if let Some((b, _)) = self.batch.first()
+            && (b.attempt != c.attempt || b.of != c.of)
+        {
+            return Err(failed(format!(
+                "candidates {}.. of batch {} (of {}) arrived while batch {} (of {}) was incomplete",
+                c.first, c.attempt, c.of, b.attempt, b.of
+            )));
+        }
+        // Parts that leave a gap or overlap would assemble into the wrong batch.
+        let range = |c: &Candidates| c.first as usize..c.first as usize + c.images.len();
+        let (mine, of) = (range(&c), c.of as usize);
+        if mine.is_empty()
+            || mine.end > of
+            || self
+                .batch
+                .iter()
+                .any(|(b, _)| range(b).start < mine.end && mine.start < range(b).end)
+        {
+            return Err(failed(format!(
+                "candidates {}..{} of batch {} (of {of}) are empty, past its end, or arrived before",
+                mine.start, mine.end, c.attempt
+            )));
+        }
+        let arrived: usize = self.batch.iter().map(|(b, _)| b.images.len()).sum();
         let images: Vec<image::RgbImage> = c
             .images
             .iter()
@@ -280,8 +346,22 @@ impl Operator for SelectNode {
             describer: self.describer.as_ref(),
         };
         let generated =
-            select::candidates_objects(perception, &images, &initial, &kept, &d.stationary)
+            select::candidates_objects(perception, &images, initial, &kept, &d.stationary)
                 .map_err(failed)?;
+        let complete = arrived + c.images.len() == of;
+        self.batch.push((c, generated));
+        Ok(complete.then(|| assemble(std::mem::take(&mut self.batch))))
+    }
+}
+
+impl Operator for SelectNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let c: Candidates = ctx.require("candidates")?;
+        let d: Described = ctx.require("described")?;
+        let initial = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let Some((c, generated)) = self.arrive(c, &d, &initial)? else {
+            return Ok(());
+        };
         // Compared by cosine, the two sides' embeddings must come from one describer.
         let lengths = |objects: &[select::Seen]| objects.first().map(|o| o.embedding.len());
         if let Some(real) = lengths(&d.objects)
@@ -303,37 +383,46 @@ impl Operator for SelectNode {
                     matches: s.verdicts[k].matches.clone(),
                     verdicts: s.verdicts,
                     chosen: k,
-                    goal: c.images[k].clone(),
+                    candidates: c,
                     goal_objects: generated[k].clone(),
                 },
             ),
-            None => {
-                let rejected: Vec<(usize, String)> = s
-                    .verdicts
-                    .iter()
-                    .filter_map(|v| v.rejected.as_ref().map(|r| (v.candidate, r.to_string())))
-                    .collect();
-                self.history.extend(
-                    rejected
-                        .iter()
-                        .map(|(k, r)| format!("batch {}, candidate {k}: {r}", c.attempt)),
-                );
-                if c.attempt + 1 >= self.attempts {
-                    return Err(failed(format!(
-                        "no goal image passed selection in {} batches:\n  {}",
-                        c.attempt + 1,
-                        self.history.join("\n  ")
-                    )));
-                }
-                ctx.send(
-                    "resample",
-                    &Resample {
-                        attempt: c.attempt + 1,
-                        rejected,
-                    },
-                )
-            }
+            None => self.resample(ctx, &s.verdicts, c.attempt),
         }
+    }
+}
+
+impl SelectNode {
+    /// No candidate passed: another batch, or the end with every reason so far.
+    fn resample(
+        &mut self,
+        ctx: &mut Context<'_>,
+        verdicts: &[select::Verdict],
+        attempt: u32,
+    ) -> Result<(), OperatorError> {
+        let rejected: Vec<(usize, String)> = verdicts
+            .iter()
+            .filter_map(|v| v.rejected.as_ref().map(|r| (v.candidate, r.to_string())))
+            .collect();
+        self.history.extend(
+            rejected
+                .iter()
+                .map(|(k, r)| format!("batch {attempt}, candidate {k}: {r}")),
+        );
+        if attempt + 1 >= self.attempts {
+            return Err(failed(format!(
+                "no goal image passed selection in {} batches:\n  {}",
+                attempt + 1,
+                self.history.join("\n  ")
+            )));
+        }
+        ctx.send(
+            "resample",
+            &Resample {
+                attempt: attempt + 1,
+                rejected,
+            },
+        )
     }
 }
 
@@ -394,7 +483,7 @@ fn imagine_spec() -> OperatorSpec {
             PortSpec::of::<CameraInfo>("info"),
             PortSpec::of::<Resample>("resample"),
         ],
-        outputs: vec![PortSpec::of::<Candidates>("candidates")],
+        outputs: vec![PortSpec::of::<Candidates>("candidates").streamed()],
         params: imagine_params(),
         build: |p| {
             let count = p.i64("count")?;
@@ -457,7 +546,7 @@ fn select_spec() -> OperatorSpec {
         name: "select",
         summary: "filters candidates, matches objects (cosine + Hungarian), keeps the best; asks for another batch if none passes",
         inputs: vec![
-            PortSpec::of::<Candidates>("candidates"),
+            PortSpec::of::<Candidates>("candidates").streamed(),
             PortSpec::of::<Described>("described"),
             PortSpec::of::<Frame>("rgb"),
         ],
@@ -471,6 +560,7 @@ fn select_spec() -> OperatorSpec {
             Ok(Box::new(SelectNode {
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
+                batch: Vec::new(),
                 segmenter: segmenter(
                     "segmenter",
                     p.text("segmenter")?,

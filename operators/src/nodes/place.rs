@@ -25,7 +25,7 @@ impl Operator for PoseNode {
         let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
         let d: Described = ctx.require("described")?;
         let s: Selected = ctx.require("selected")?;
-        let goal = from_png(&s.goal).map_err(failed)?;
+        let goal = from_png(s.goal()).map_err(failed)?;
         let transforms = d
             .objects
             .iter()

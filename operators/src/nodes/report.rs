@@ -2,8 +2,8 @@
 
 use super::{failed, param};
 use crate::messages::{
-    CameraInfo, Candidates, Described, Executed, Layout, Planned, Projected, Prompted, Selected,
-    Transforms, frame_rgb,
+    CameraInfo, Described, Executed, Layout, Planned, Projected, Prompted, Selected, Transforms,
+    frame_rgb,
 };
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
@@ -23,7 +23,6 @@ impl Operator for ReportNode {
             info: ctx.require("info")?,
             described: ctx.require("described")?,
             prompted: ctx.require("prompted")?,
-            candidates: ctx.require("candidates")?,
             selected: ctx.require("selected")?,
             transforms: ctx.require("transforms")?,
             layout: ctx.require("layout")?,
@@ -47,7 +46,6 @@ pub(super) fn register(r: &mut Registry) {
             PortSpec::of::<CameraInfo>("info"),
             PortSpec::of::<Described>("described"),
             PortSpec::of::<Prompted>("prompted"),
-            PortSpec::of::<Candidates>("candidates"),
             PortSpec::of::<Selected>("selected"),
             PortSpec::of::<Transforms>("transforms"),
             PortSpec::of::<Layout>("layout"),
