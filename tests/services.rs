@@ -244,6 +244,47 @@ fn sdapi_plans_against_a_server_with_basic_auth() {
 }
 
 #[test]
+fn a_batch_of_four_from_a_slow_service_takes_little_longer_than_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rgb, goal) = scene_and_goal();
+    rgb.save(dir.path().join("rgb.png")).unwrap();
+    let paint = paint_goal(goal);
+    let fake = fake::start(
+        move |req, wrong| fake::openai_edits(req, wrong, &paint),
+        |_| 1,
+    );
+    *fake.latency.lock().unwrap() = std::time::Duration::from_secs(2);
+    let key = [("OPENAI_API_KEY", fake::KEY)];
+    let timed = |name: &str, count: usize| {
+        let set = vec![
+            "imagine.backend=openai".to_owned(),
+            format!("imagine.url={}/v1", fake.url),
+            "imagine.cache=none".to_owned(),
+            format!("imagine.count={count}"),
+        ];
+        let t = std::time::Instant::now();
+        let o = plan(dir.path(), name, &key, &set, None);
+        assert!(o.status.success(), "{}", stderr(&o));
+        t.elapsed().as_secs_f64()
+    };
+    // The best of two each, taken in turns: the other tests share the cores.
+    let (mut one, mut four) = (f64::MAX, f64::MAX);
+    for round in 0..2 {
+        one = one.min(timed(&format!("one{round}"), 1));
+        four = four.min(timed(&format!("four{round}"), 4));
+    }
+    eprintln!(
+        "one candidate {one:.2} s, four {four:.2} s ({:.2}x)",
+        four / one
+    );
+    // Four requests in flight together, each candidate analysed as it arrives.
+    assert!(
+        four <= 1.3 * one,
+        "4 candidates took {four:.2} s, one {one:.2} s"
+    );
+}
+
+#[test]
 fn comfyui_plans_with_the_shipped_workflow() {
     let dir = tempfile::tempdir().unwrap();
     let (rgb, goal) = scene_and_goal();

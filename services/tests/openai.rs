@@ -105,6 +105,46 @@ fn requests_in_flight_together_take_little_longer_than_one() {
 }
 
 #[test]
+fn each_request_is_handed_on_as_it_is_answered_not_when_the_batch_is() {
+    let fake = fake();
+    // One request (whichever reaches the fake first) is slow; the others answer at once.
+    fake.faults
+        .lock()
+        .unwrap()
+        .push_back(Fault::Delay(Duration::from_secs(3)));
+    let (mut g, _) = generations(&fake, Duration::from_secs(30), None);
+    let (img, editable) = common::scene();
+    let start = Instant::now();
+    let mut arrivals = Vec::new();
+    g.batch_each(
+        "A blue disc.",
+        &img,
+        &editable,
+        4,
+        7,
+        &mut |first, of, images, _| {
+            arrivals.push((first, of, images.len(), start.elapsed()));
+        },
+    )
+    .unwrap();
+    assert_eq!(arrivals.len(), 4);
+    assert!(arrivals.iter().all(|&(_, of, n, _)| of == 4 && n == 1));
+    let mut firsts: Vec<usize> = arrivals.iter().map(|a| a.0).collect();
+    firsts.sort();
+    assert_eq!(
+        firsts,
+        [0, 1, 2, 3],
+        "each image its own place in the batch"
+    );
+    // Three were handed on long before the slow one came.
+    let (early, late) = (arrivals[2].3, arrivals[3].3);
+    assert!(
+        early < Duration::from_secs(2) && late >= Duration::from_secs(3),
+        "{arrivals:?}"
+    );
+}
+
+#[test]
 fn a_warm_cache_makes_no_request_and_the_budget_holds() {
     let fake = fake();
     let dir = tempfile::tempdir().unwrap();

@@ -270,31 +270,44 @@ struct SelectNode {
     segmenter: Arc<dyn Segmenter>,
     describer: Arc<dyn Describer>,
     weights: select::MatchWeights,
-    /// The batch arriving: its parts so far, each with its candidates' objects.
-    batch: Vec<(Candidates, Vec<Vec<select::Seen>>)>,
+    /// The batch arriving: its parts so far, each with the analysis of its candidates,
+    /// running while the rest arrive.
+    batch: Vec<(Candidates, Analysis)>,
 }
 
-/// The parts of one batch (in the order they arrived) as one, in candidate order.
+type Analysis = std::thread::JoinHandle<Result<Vec<Vec<select::Seen>>, OperatorError>>;
+
+/// The parts of one batch (in the order they arrived) as one, in candidate order, with
+/// their candidates' objects.
 fn assemble(
-    mut parts: Vec<(Candidates, Vec<Vec<select::Seen>>)>,
-) -> (Candidates, Vec<Vec<select::Seen>>) {
+    mut parts: Vec<(Candidates, Analysis)>,
+) -> Result<(Candidates, Vec<Vec<select::Seen>>), OperatorError> {
     // The cost when the last part arrived.
     let cost = parts.last().and_then(|(c, _)| c.cost);
     parts.sort_by_key(|(c, _)| c.first);
-    let mut parts = parts.into_iter();
-    let (first, mut seen) = parts.next().expect("a batch has a part");
-    let mut all = Candidates {
-        first: 0,
-        cost,
-        ..first
-    };
-    for (c, objects) in parts {
-        all.images.extend(c.images);
-        all.arrangements.extend(c.arrangements);
-        all.injected_failures.extend(c.injected_failures);
+    let mut all: Option<Candidates> = None;
+    let mut seen = Vec::new();
+    for (c, analysis) in parts {
+        let objects = analysis
+            .join()
+            .map_err(|_| failed("a candidate's analysis panicked"))??;
         seen.extend(objects);
+        match all.as_mut() {
+            None => {
+                all = Some(Candidates {
+                    first: 0,
+                    cost,
+                    ..c
+                })
+            }
+            Some(a) => {
+                a.images.extend(c.images);
+                a.arrangements.extend(c.arrangements);
+                a.injected_failures.extend(c.injected_failures);
+            }
+        }
     }
-    (all, seen)
+    Ok((all.expect("a batch has a part"), seen))
 }
 
 impl SelectNode {
@@ -335,22 +348,30 @@ impl SelectNode {
             .map(|b| from_png(b))
             .collect::<Result<_, _>>()
             .map_err(failed)?;
-        let kept: Vec<&Mask> = d
+        // Analysed on a thread of its own: parts that arrive together use every core,
+        // and one that arrives early is done by the time the last comes.
+        let kept: Vec<Mask> = d
             .objects
             .iter()
             .filter(|o| !o.movable)
-            .map(|o| &o.mask)
+            .map(|o| o.mask.clone())
             .collect();
-        let perception = select::Perception {
-            segmenter: self.segmenter.as_ref(),
-            describer: self.describer.as_ref(),
-        };
-        let generated =
-            select::candidates_objects(perception, &images, initial, &kept, &d.stationary)
-                .map_err(failed)?;
+        let (segmenter, describer) = (self.segmenter.clone(), self.describer.clone());
+        let (initial, stationary) = (initial.clone(), d.stationary.clone());
+        let analysis = std::thread::spawn(move || {
+            let perception = select::Perception {
+                segmenter: segmenter.as_ref(),
+                describer: describer.as_ref(),
+            };
+            let kept: Vec<&Mask> = kept.iter().collect();
+            select::candidates_objects(perception, &images, &initial, &kept, &stationary)
+                .map_err(failed)
+        });
         let complete = arrived + c.images.len() == of;
-        self.batch.push((c, generated));
-        Ok(complete.then(|| assemble(std::mem::take(&mut self.batch))))
+        self.batch.push((c, analysis));
+        complete
+            .then(|| assemble(std::mem::take(&mut self.batch)))
+            .transpose()
     }
 }
 
