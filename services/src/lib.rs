@@ -63,6 +63,13 @@ pub struct Counters {
     pub failed: usize,
 }
 
+/// Takes a request's images as they arrive: (index of its first image in the batch, the
+/// batch's size, the images, the run's cost so far).
+pub type Arrived<'a> = dyn FnMut(usize, usize, Vec<Generated>, &Counters) + 'a;
+
+/// A request's answer: (request, images asked, answer).
+type Answered = (usize, u32, Result<Vec<Generated>, ServiceError>);
+
 /// A run's generations: the generator, its cache, and the run's limits.
 pub struct Generations {
     pub generator: Box<dyn Generator>,
@@ -126,27 +133,10 @@ impl Generations {
         editable: &GrayImage,
         count: usize,
         seed: u64,
-        arrived: &mut dyn FnMut(usize, usize, Vec<Generated>, &Counters),
+        arrived: &mut Arrived,
     ) -> Result<(), ServiceError> {
         let start = Instant::now();
-        let per = self.per_request.max(1) as usize;
-        let mut requests: Vec<(u64, u32, String)> = Vec::new();
-        let (png_image, png_mask) = (png(image), png_gray(editable));
-        for (k, first) in (0..count).step_by(per).enumerate() {
-            let n = per.min(count - first) as u32;
-            let s = seed.wrapping_add(k as u64);
-            let key = cache::key(&[
-                self.generator.service().as_bytes(),
-                self.generator.model().as_bytes(),
-                self.generator.options().as_bytes(),
-                prompt.as_bytes(),
-                &png_image,
-                &png_mask,
-                &n.to_le_bytes(),
-                &s.to_le_bytes(),
-            ]);
-            requests.push((s, n, key));
-        }
+        let requests = self.requests(prompt, image, editable, count, seed);
         let cached: Vec<Option<Vec<Generated>>> = requests
             .iter()
             .map(|(_, _, key)| self.cached(key, image, editable))
@@ -225,6 +215,38 @@ impl Generations {
         first_error.map_or(Ok(()), Err)
     }
 
+    /// The batch's requests: (seed, images, the cache's key).
+    fn requests(
+        &self,
+        prompt: &str,
+        image: &RgbImage,
+        editable: &GrayImage,
+        count: usize,
+        seed: u64,
+    ) -> Vec<(u64, u32, String)> {
+        let per = self.per_request.max(1) as usize;
+        let (png_image, png_mask) = (png(image), png_gray(editable));
+        (0..count)
+            .step_by(per)
+            .enumerate()
+            .map(|(k, first)| {
+                let n = per.min(count - first) as u32;
+                let s = seed.wrapping_add(k as u64);
+                let key = cache::key(&[
+                    self.generator.service().as_bytes(),
+                    self.generator.model().as_bytes(),
+                    self.generator.options().as_bytes(),
+                    prompt.as_bytes(),
+                    &png_image,
+                    &png_mask,
+                    &n.to_le_bytes(),
+                    &s.to_le_bytes(),
+                ]);
+                (s, n, key)
+            })
+            .collect()
+    }
+
     fn cached(
         &mut self,
         key: &str,
@@ -262,7 +284,7 @@ fn ask<'s, 'e>(
     requests: &'s [(u64, u32, String)],
     asked: &'s [(usize, u32)],
     start: Instant,
-    tx: std::sync::mpsc::Sender<(usize, u32, Result<Vec<Generated>, ServiceError>)>,
+    tx: std::sync::mpsc::Sender<Answered>,
 ) {
     let one = move |k: usize, n: u32| {
         let job = Job {

@@ -277,11 +277,12 @@ struct SelectNode {
 
 type Analysis = std::thread::JoinHandle<Result<Vec<Vec<select::Seen>>, OperatorError>>;
 
+/// A whole batch and each candidate's objects.
+type Batch = (Candidates, Vec<Vec<select::Seen>>);
+
 /// The parts of one batch (in the order they arrived) as one, in candidate order, with
 /// their candidates' objects.
-fn assemble(
-    mut parts: Vec<(Candidates, Analysis)>,
-) -> Result<(Candidates, Vec<Vec<select::Seen>>), OperatorError> {
+fn assemble(mut parts: Vec<(Candidates, Analysis)>) -> Result<Batch, OperatorError> {
     // The cost when the last part arrived.
     let cost = parts.last().and_then(|(c, _)| c.cost);
     parts.sort_by_key(|(c, _)| c.first);
@@ -317,7 +318,7 @@ impl SelectNode {
         c: Candidates,
         d: &Described,
         initial: &image::RgbImage,
-    ) -> Result<Option<(Candidates, Vec<Vec<select::Seen>>)>, OperatorError> {
+    ) -> Result<Option<Batch>, OperatorError> {
         if let Some((b, _)) = self.batch.first()
             && (b.attempt != c.attempt || b.of != c.of)
         {

@@ -81,7 +81,29 @@ impl Events {
                 },
             )?;
         set(READ_SLICE)?;
-        Ok(Events { socket, tcp })
+        let mut events = Events { socket, tcp };
+        events.greeted(Instant::now() + timeout)?;
+        Ok(events)
+    }
+
+    /// Waits for the server's first `status`: it is sent once the client id is registered,
+    /// and a prompt queued before that would run unannounced.
+    fn greeted(&mut self, deadline: Instant) -> Result<(), String> {
+        while Instant::now() < deadline {
+            match self.socket.read() {
+                Ok(Message::Text(t)) => {
+                    let v: Value = serde_json::from_str(&t)
+                        .map_err(|_| "/ws sent a frame that is not JSON".to_owned())?;
+                    if v["type"] == "status" {
+                        return Ok(());
+                    }
+                }
+                Ok(_) => {}
+                Err(tungstenite::Error::Io(e)) if timed_out(&e) => {}
+                Err(e) => return Err(format!("/ws broke: {e}")),
+            }
+        }
+        Err("/ws sent no status".into())
     }
 
     /// Reads events until prompt `id` ends (by `deadline`), telling `progress` its steps.
@@ -101,14 +123,7 @@ impl Events {
                 Ok(Message::Close(_)) => return Ok(End::Lost("the server closed /ws".into())),
                 // Previews and pings (answered by the library on the next read).
                 Ok(_) => continue,
-                Err(tungstenite::Error::Io(e))
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) =>
-                {
-                    continue;
-                }
+                Err(tungstenite::Error::Io(e)) if timed_out(&e) => continue,
                 Err(e) => return Ok(End::Lost(format!("/ws broke: {e}"))),
             };
             let Ok(event) = serde_json::from_str::<Value>(&text) else {
@@ -145,6 +160,14 @@ impl Events {
             }
         }
     }
+}
+
+/// A read that found nothing within its slice of time.
+fn timed_out(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+    )
 }
 
 impl Drop for Events {
