@@ -97,8 +97,8 @@ fn contains(hay: &[u8], needle: &str) -> bool {
     hay.windows(needle.len()).any(|w| w == needle.as_bytes())
 }
 
-#[test]
-fn openai_plans_caches_keeps_to_its_budget_and_replays_without_the_service() {
+/// A folder holding the scene's `rgb.png`, and an OpenAI fake that paints its goal.
+fn openai_scene() -> (tempfile::TempDir, fake::Fake) {
     let dir = tempfile::tempdir().unwrap();
     let (rgb, goal) = scene_and_goal();
     rgb.save(dir.path().join("rgb.png")).unwrap();
@@ -107,6 +107,12 @@ fn openai_plans_caches_keeps_to_its_budget_and_replays_without_the_service() {
         move |req, wrong| fake::openai_edits(req, wrong, &paint),
         |_| 1,
     );
+    (dir, fake)
+}
+
+#[test]
+fn openai_plans_caches_keeps_to_its_budget_and_replays_without_the_service() {
+    let (dir, fake) = openai_scene();
     let cache = dir.path().join("cache");
     let set = |extra: &[&str]| -> Vec<String> {
         let mut s = vec![
@@ -245,14 +251,7 @@ fn sdapi_plans_against_a_server_with_basic_auth() {
 
 #[test]
 fn a_batch_of_four_from_a_slow_service_takes_little_longer_than_one() {
-    let dir = tempfile::tempdir().unwrap();
-    let (rgb, goal) = scene_and_goal();
-    rgb.save(dir.path().join("rgb.png")).unwrap();
-    let paint = paint_goal(goal);
-    let fake = fake::start(
-        move |req, wrong| fake::openai_edits(req, wrong, &paint),
-        |_| 1,
-    );
+    let (dir, fake) = openai_scene();
     *fake.latency.lock().unwrap() = std::time::Duration::from_secs(2);
     let key = [("OPENAI_API_KEY", fake::KEY)];
     let timed = |name: &str, count: usize| {
