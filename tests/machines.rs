@@ -291,7 +291,16 @@ fn three_network_namespaces_and_a_killed_daemon() {
                 .map(|m| {
                     in_ns(
                         &ns(m),
-                        &["daemon", "--machine", m, "--descriptor", path_str(&file)],
+                        // The namespaces' addresses are not loopback: without
+                        // certificates the daemon must be told that this is on purpose.
+                        &[
+                            "daemon",
+                            "--machine",
+                            m,
+                            "--descriptor",
+                            path_str(&file),
+                            "--insecure",
+                        ],
                     )
                     .stderr(Stdio::null())
                     .spawn()
@@ -355,4 +364,382 @@ fn three_network_namespaces_and_a_killed_daemon() {
         .filter(|c| String::from_utf8_lossy(c).contains(path_str(&file)))
         .count();
     assert_eq!(ours, 0, "processes of this test are still running");
+}
+
+// What a hostile peer on the LAN, a dead coordinator or a dead daemon can and cannot do.
+// These tests start three daemons each and assert bounds of two seconds: one at a time.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Three loopback endpoints for test `k` of this group.
+fn endpoints(k: u16) -> Vec<String> {
+    let base = 50000 + (std::process::id() % 1400) as u16 * 10 + 3 * k;
+    (0..3).map(|i| format!("127.0.0.1:{}", base + i)).collect()
+}
+
+/// Daemons for a, b and c of `file`, machine a's stderr kept in `a_log`.
+fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
+    Daemons(
+        ["a", "b", "c"]
+            .iter()
+            .map(|m| {
+                let err = if *m == "a" {
+                    Stdio::from(std::fs::File::create(a_log).unwrap())
+                } else {
+                    Stdio::null()
+                };
+                Command::new(exe())
+                    .args(["daemon", "--machine", m, "--descriptor", path_str(file)])
+                    .stderr(err)
+                    .spawn()
+                    .unwrap()
+            })
+            .collect(),
+    )
+}
+
+/// A zenoh client of machine a's daemon without credentials, as any peer on the LAN.
+fn peer(endpoint: &str) -> dallebot::shm::net::Net {
+    dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
+        router: false,
+        listen: vec![],
+        connect: vec![format!("tcp/{endpoint}")],
+        tls: None,
+        connect_timeout: Duration::from_secs(3),
+    })
+    .unwrap()
+}
+
+/// The node processes of a run, one per daemon, once every machine has one.
+fn nodes_of(daemons: &Daemons) -> Vec<u32> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let found: Vec<u32> = daemons
+            .0
+            .iter()
+            .filter_map(|d| find_process("node-process", d.id()))
+            .collect();
+        if found.len() == daemons.0.len() {
+            return found;
+        }
+        assert!(Instant::now() < deadline, "nodes did not start everywhere");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Whether process `pid` still runs (a zombie has ended: another test of this binary may
+/// have made this process the subreaper that has not reaped it yet).
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit(')')
+            .next()
+            .and_then(|r| r.split_whitespace().next())
+            != Some("Z")
+    })
+}
+
+fn wait_gone(pids: &[u32], within: Duration, what: &str) {
+    let deadline = Instant::now() + within;
+    while pids.iter().any(|&p| running(p)) {
+        assert!(Instant::now() < deadline, "{what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Waits until no shared memory of `run` is left on `machines` (one host here).
+fn wait_no_shared_memory(run: &str, machines: &[&str], within: Duration) {
+    let deadline = Instant::now() + within;
+    loop {
+        let left: Vec<_> = machines
+            .iter()
+            .flat_map(|m| dallebot::shm::ipc::Domain::leftovers(&format!("{run}{m}")))
+            .collect();
+        if left.is_empty() {
+            return;
+        }
+        assert!(Instant::now() < deadline, "left after {within:?}: {left:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_for_log(log: &std::path::Path, needle: &str) -> String {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains(needle) || Instant::now() > deadline {
+            return text;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
+    let _one = one_at_a_time();
+    let eps = endpoints(0);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let log = dir.path().join("a.log");
+    let _daemons = daemons_logging(&file, &log);
+    // What the old daemon removed: `<root>/<run id><machine>` with the run id unchecked.
+    let victim = dir.path().join("victim_a");
+    std::fs::create_dir(&victim).unwrap();
+    std::fs::write(victim.join("keep.txt"), "mine").unwrap();
+    let traversal = format!("../../..{}/victim_", dir.path().display());
+    let peer = peer(&eps[0]);
+    // The daemon has subscribed once its token is seen; then the peer's puts reach it.
+    peer.wait_alive("dallebot-daemon/a/*", 1, Duration::from_secs(10))
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let launch = serde_json::json!({
+        "run": traversal, "name": "three", "seed": 7, "overrides": [], "fast": true,
+        "placement": {"coordinator": "a"}, "router": [format!("tcp/{}", eps[0])], "tls": null,
+    });
+    let deploy = |run: &str| {
+        serde_json::json!({
+            "protocol": 2, "run": run, "sender": "coordinator",
+            "body": {"kind": "deploy", "launch": launch, "descriptor": text},
+        })
+        .to_string()
+        .into_bytes()
+    };
+    let std_run = "r00000000000000aa";
+    let mut launch_ok = launch.clone();
+    launch_ok["run"] = std_run.into();
+    let without_coordinator = serde_json::json!({
+        "protocol": 2, "run": std_run, "sender": "coordinator",
+        "body": {"kind": "deploy", "launch": launch_ok, "descriptor": text},
+    });
+    let mut as_a_daemon = without_coordinator.clone();
+    as_a_daemon["sender"] = "b".into();
+    for (key, bytes) in [
+        ("dallebot-ctl/a/x".to_owned(), deploy(&traversal)),
+        (
+            format!("dallebot-ctl/a/{std_run}"),
+            b"\x00\xffnot json".to_vec(),
+        ),
+        (
+            "dallebot-ctl/a/r00000000000000bb".to_owned(),
+            without_coordinator.to_string().into_bytes(),
+        ),
+        (
+            format!("dallebot-ctl/a/{std_run}"),
+            as_a_daemon.to_string().into_bytes(),
+        ),
+        (
+            format!("dallebot-ctl/a/{std_run}"),
+            without_coordinator.to_string().into_bytes(),
+        ),
+    ] {
+        peer.put(&key, bytes).unwrap();
+    }
+    let said = wait_for_log(&log, "no coordinator of this run");
+    for reason in [
+        "is not a run id",
+        "a malformed control message",
+        "on another run's key",
+        "says it is from `b`",
+        "no coordinator of this run",
+    ] {
+        assert!(said.contains(reason), "`{reason}` in:\n{said}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(victim.join("keep.txt")).unwrap(),
+        "mine"
+    );
+    // The daemons serve the next legitimate run as if nothing had happened.
+    let rec = dir.path().join("after.mcap");
+    let o = dallebot(&["run", path_str(&file), "--fast", "--record", path_str(&rec)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = dallebot(&["inspect", path_str(&rec), "--json"]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&text));
+}
+
+#[test]
+fn injected_and_replayed_stream_data_fail_the_run_naming_the_stream() {
+    let _one = one_at_a_time();
+    let eps = endpoints(1);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "20ms");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let _daemons = loopback_daemons(&file);
+    let peer = peer(&eps[0]);
+    let sniffer = peer.listen("dallebot/*/tick/n").unwrap();
+    for attack in ["garbage", "replay"] {
+        let run = Command::new(exe())
+            .args(["run", path_str(&file)])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // A message of this run on its way from machine a to b, seen by the peer.
+        let (key, bytes) = loop {
+            if let Some(sample) = sniffer.recv_timeout(Duration::from_secs(20)).unwrap() {
+                break sample;
+            }
+        };
+        let forged = match attack {
+            "garbage" => b"not a frame of this stream".to_vec(),
+            _ => bytes,
+        };
+        peer.put(&key, forged).unwrap();
+        let out = run.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{attack}: {err}");
+        let reason = match attack {
+            "garbage" => "too few for a header",
+            _ => "a duplicate, a replay or another sender's",
+        };
+        for part in ["stream `tick/n`", "refused from the network", reason] {
+            assert!(err.contains(part), "{attack}: `{part}` in:\n{err}");
+        }
+        while sniffer.recv_timeout(Duration::ZERO).unwrap().is_some() {}
+    }
+}
+
+#[test]
+fn two_runs_of_one_descriptor_at_once_each_give_the_digest_of_one() {
+    let _one = one_at_a_time();
+    let eps = endpoints(2);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let _daemons = loopback_daemons(&file);
+    let runs: Vec<_> = ["one", "two"]
+        .iter()
+        .map(|name| {
+            let rec = dir.path().join(format!("{name}.mcap"));
+            let child = Command::new(exe())
+                .args(["run", path_str(&file), "--fast", "--record", path_str(&rec)])
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap();
+            (rec, child)
+        })
+        .collect();
+    let expected = in_process_digest(&text);
+    for (rec, child) in runs {
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let o = dallebot(&["inspect", path_str(&rec), "--json"]);
+        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        assert_eq!(j["digest"].as_str().unwrap(), expected);
+    }
+}
+
+#[test]
+fn a_killed_coordinator_leaves_no_node_and_no_shared_memory() {
+    let _one = one_at_a_time();
+    let eps = endpoints(3);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let daemons = loopback_daemons(&file);
+    let mut run = Command::new(exe())
+        .args(["run", path_str(&file)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let nodes = nodes_of(&daemons);
+    let run_id = run_of(nodes[0]);
+    std::thread::sleep(Duration::from_millis(500));
+    run.kill().unwrap();
+    run.wait().unwrap();
+    wait_gone(
+        &nodes,
+        Duration::from_secs(2),
+        "node processes outlived their coordinator by 2 s",
+    );
+    wait_no_shared_memory(&run_id, &["a", "b", "c"], Duration::from_millis(500));
+}
+
+#[test]
+fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
+    let _one = one_at_a_time();
+    let eps = endpoints(4);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, &text).unwrap();
+    let mut daemons = loopback_daemons(&file);
+    let run = Command::new(exe())
+        .args(["run", path_str(&file)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let nodes = nodes_of(&daemons);
+    let run_id = run_of(nodes[0]);
+    std::thread::sleep(Duration::from_millis(500));
+    let killed = Instant::now();
+    daemons.0[0].kill().unwrap();
+    daemons.0[0].wait().unwrap();
+    let out = run.wait_with_output().unwrap();
+    let took = killed.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("machine `a`"), "{err}");
+    assert!(
+        took < Duration::from_secs(2),
+        "reported after {took:?}: {err}"
+    );
+    wait_gone(
+        &nodes,
+        Duration::from_secs(2),
+        "node processes outlived the run by 2 s",
+    );
+    wait_no_shared_memory(&run_id, &["b", "c"], Duration::from_millis(500));
+    // Machine a back: the next run is whole, nothing of the dead one joins it.
+    daemons.0[0] = Command::new(exe())
+        .args(["daemon", "--machine", "a", "--descriptor", path_str(&file)])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Back once its router has joined the other two again.
+    let back = peer(&eps[0]);
+    if back
+        .wait_alive("dallebot-daemon/*/*", 3, Duration::from_secs(20))
+        .is_err()
+    {
+        panic!(
+            "{:?}",
+            back.alive("dallebot-daemon/**", Duration::from_secs(1))
+        );
+    }
+    let short = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
+    std::fs::write(&file, &short).unwrap();
+    let rec = dir.path().join("next.mcap");
+    let o = dallebot(&["run", path_str(&file), "--fast", "--record", path_str(&rec)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = dallebot(&["inspect", path_str(&rec), "--json"]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&short));
+}
+
+#[test]
+fn a_daemon_on_the_network_without_authentication_is_refused() {
+    let o = dallebot(&["daemon", "--machine", "a", "--listen", "tcp/0.0.0.0:7"]);
+    assert_clear_failure(
+        &o,
+        &[
+            "refusing to listen on tcp/0.0.0.0:7 without authentication",
+            "--mtls",
+            "--insecure",
+        ],
+    );
 }

@@ -79,7 +79,24 @@ impl Domain {
         (PathBuf::from(ROOT).join(run), format!("dbt_{run}_"))
     }
 
+    /// A namespace id names a folder under [`ROOT`] and a file prefix in `/dev/shm`: only
+    /// ASCII letters and digits, so that no id can reach outside them.
+    fn check_id(run: &str) -> std::io::Result<()> {
+        if (1..=96).contains(&run.len()) && run.bytes().all(|b| b.is_ascii_alphanumeric()) {
+            Ok(())
+        } else {
+            Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "`{}` is not a shared-memory namespace id",
+                    run.escape_debug()
+                ),
+            ))
+        }
+    }
+
     fn config(run: &str) -> Result<Config, TransportError> {
+        Self::check_id(run).map_err(|e| setup("open the namespace")(e.to_string()))?;
         let (root, prefix) = Self::paths(run);
         let mut cfg = Config::default();
         let root = format!("{}/", root.display());
@@ -112,6 +129,7 @@ impl Domain {
     /// Removes everything run `run` left: its folder and its shared-memory segments. Safe
     /// to call when processes of the run crashed, and when nothing is left.
     pub fn remove(run: &str) -> std::io::Result<()> {
+        Self::check_id(run)?;
         let (root, prefix) = Self::paths(run);
         if root.exists() {
             std::fs::remove_dir_all(&root)?;
@@ -508,6 +526,22 @@ mod tests {
         subscribers: 1,
         loan_pool: 2,
     };
+
+    #[test]
+    fn a_namespace_id_cannot_name_a_path() {
+        let victim = std::env::temp_dir().join(format!("dbt-victim-{}", std::process::id()));
+        std::fs::create_dir_all(&victim).unwrap();
+        let id = format!("../../..{}", victim.display());
+        let e = Domain::remove(&id).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidInput);
+        assert!(
+            victim.exists(),
+            "nothing outside the runtime's folder is removed"
+        );
+        std::fs::remove_dir(&victim).unwrap();
+        assert!(Domain::open("a/b", "n").is_err());
+        assert!(Domain::open("", "n").is_err());
+    }
 
     #[test]
     fn events_cross_in_place_and_the_domain_cleans_up() {

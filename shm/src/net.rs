@@ -8,7 +8,7 @@
 //! descriptor lists are ever contacted. Optional TLS, mutual when configured.
 
 use crate::CodecError;
-use crate::wire::{self, WireEvent, WireHeader};
+use crate::wire::{self, StreamOrder, WireEvent, WireHeader};
 use bytes::Bytes;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -163,6 +163,12 @@ impl Net {
         &self.session
     }
 
+    /// How many routers this session is connected to now: a client whose router (its
+    /// machine's daemon) has gone has none.
+    pub fn routers(&self) -> usize {
+        self.session.info().routers_zid().wait().count()
+    }
+
     /// Puts `bytes` on `key`, reliably, waiting for room rather than dropping them.
     pub fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), NetError> {
         self.session
@@ -247,6 +253,7 @@ impl Net {
             type_name: type_name.to_owned(),
             subscriber,
             _presence: token,
+            order: Default::default(),
         })
     }
 
@@ -388,6 +395,7 @@ pub struct NetSubscriber {
     type_name: String,
     subscriber: SampleQueue,
     _presence: zenoh::liveliness::LivelinessToken,
+    order: std::sync::Mutex<StreamOrder>,
 }
 
 impl NetSubscriber {
@@ -407,11 +415,21 @@ impl NetSubscriber {
                     std::borrow::Cow::Borrowed(_) => Bytes::from_owner(Received(s)),
                     std::borrow::Cow::Owned(v) => Bytes::from(v),
                 };
-                Ok(Some(wire::from_frame(
-                    &self.stream,
-                    &self.type_name,
-                    bytes,
-                )?))
+                // Whatever arrives on the key is refused unless it is the producer's next
+                // event: bytes that do not decode, and anything out of order, fail the
+                // stream naming it rather than ending it.
+                let refused = |detail: String| NetError::Stream {
+                    stream: self.stream.clone(),
+                    detail: format!("refused from the network: {detail}"),
+                };
+                let event = wire::from_frame(&self.stream, &self.type_name, bytes)
+                    .map_err(|e| refused(e.to_string()))?;
+                self.order
+                    .lock()
+                    .expect("stream order")
+                    .check(&event)
+                    .map_err(refused)?;
+                Ok(Some(event))
             }
         }
     }

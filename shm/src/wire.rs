@@ -154,10 +154,72 @@ pub fn from_frame(stream: &str, type_name: &str, bytes: Bytes) -> Result<WireEve
     header.into_event(stream, type_name, bytes.slice(WIRE_HEADER_LEN..))
 }
 
+/// What a receiver has seen of one stream, to refuse what the stream's one producer never
+/// sends: a message out of its order (a duplicate, a replay, another sender's) or anything
+/// after the end.
+#[derive(Debug, Default)]
+pub struct StreamOrder {
+    next: u64,
+    ended: bool,
+}
+
+impl StreamOrder {
+    /// Takes `event` as the stream's next, or says why it cannot be.
+    pub fn check(&mut self, event: &WireEvent) -> Result<(), String> {
+        if self.ended {
+            return Err("an event after the stream's end".into());
+        }
+        match event {
+            WireEvent::Message(e) if e.header.seq != self.next => Err(format!(
+                "message {} where message {} comes next: a duplicate, a replay or another sender's",
+                e.header.seq, self.next
+            )),
+            WireEvent::Message(_) => {
+                self.next += 1;
+                Ok(())
+            }
+            WireEvent::Watermark(_) => Ok(()),
+            WireEvent::End => {
+                self.ended = true;
+                Ok(())
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::encode;
+
+    #[test]
+    fn a_stream_takes_its_messages_in_order_and_nothing_after_its_end() {
+        let message = |seq| {
+            WireEvent::Message(Envelope::new(
+                "a/x",
+                seq,
+                Time::at(seq),
+                encode(&1u64).unwrap(),
+            ))
+        };
+        let mut order = StreamOrder::default();
+        for ev in [message(0), WireEvent::Watermark(Time::at(1)), message(1)] {
+            order.check(&ev).unwrap();
+        }
+        let dup = order.check(&message(1)).unwrap_err();
+        assert!(dup.contains("message 1 where message 2"), "{dup}");
+        assert!(order.check(&message(5)).is_err(), "a gap");
+        order.check(&message(2)).unwrap();
+        order.check(&WireEvent::End).unwrap();
+        for ev in [message(3), WireEvent::End] {
+            assert!(
+                order
+                    .check(&ev)
+                    .unwrap_err()
+                    .contains("after the stream's end")
+            );
+        }
+    }
 
     #[test]
     fn events_round_trip_through_frames() {

@@ -43,7 +43,9 @@ pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
     // Without a handler Ctrl-C still ends the process; with one the graph drains first.
     let _ = ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::SeqCst) {
-            std::process::exit(130);
+            // At once: exit handlers (zenoh's) may wait for a peer that is gone.
+            // SAFETY: _exit only ends the process.
+            unsafe { libc::_exit(130) };
         }
         eprintln!("\nstopping: sources end now, the graph drains (Ctrl-C again to abort)");
     });

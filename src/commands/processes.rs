@@ -23,6 +23,10 @@ pub struct DaemonArgs {
     connect: Vec<String>,
     #[command(flatten)]
     tls: TlsArgs,
+    /// Serve on a network other than loopback without authentication: anyone who can
+    /// reach this machine's endpoints can then run code here. For a network you trust.
+    #[arg(long)]
+    insecure: bool,
 }
 
 pub fn daemon(args: DaemonArgs) -> Result<()> {
@@ -32,6 +36,7 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         mut listen,
         mut connect,
         tls,
+        insecure,
     } = args;
     if let Some(file) = descriptor {
         let df = load(&file, &[])?;
@@ -54,14 +59,15 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         );
     }
     let exe = std::env::current_exe().context("locating the dallebot executable")?;
-    process::daemon(
-        &machine,
+    let options = process::DaemonOptions {
+        machine,
         listen,
         connect,
-        tls.paths(),
+        tls: tls.paths(),
+        insecure,
         exe,
-        stop_on_ctrl_c(),
-    )?;
+    };
+    process::daemon(options, stop_on_ctrl_c())?;
     Ok(())
 }
 

@@ -100,6 +100,16 @@ impl<'a> Validator<'a> {
         let d = self.d;
         let mut machines: Vec<Machine> = Vec::new();
         for m in &d.machines {
+            if !is_name(&m.name.value) {
+                self.push(
+                    Diagnostic::new(
+                        self.at(&m.name),
+                        format!("`{}` is not a valid machine name", m.name.value),
+                    )
+                    .field("machines.name")
+                    .help("use letters, digits, `-` and `_`, at most 64 (it names keys on the network)"),
+                );
+            }
             if machines.iter().any(|x| x.name == m.name.value) {
                 self.push(
                     Diagnostic::new(
@@ -132,11 +142,11 @@ impl<'a> Validator<'a> {
         let d = self.d;
         for (i, n) in d.nodes.iter().enumerate() {
             let id = &n.id.value;
-            if id.is_empty() || id.contains(['/', '.', ' ']) {
+            if !is_name(id) {
                 self.push(
                     Diagnostic::new(self.at(&n.id), format!("`{id}` is not a valid node id"))
                         .field("id")
-                        .help("use letters, digits, `-` and `_` (no `/`, `.` or spaces)"),
+                        .help("use letters, digits, `-` and `_`, at most 64 (no `/`, `.`, `*` or spaces)"),
                 );
             }
             if let Some(first) = self.ids.get(id.as_str()) {
@@ -359,6 +369,15 @@ impl<'a> Validator<'a> {
     }
 }
 
+/// A node id or machine name: it is part of keys on the network and of shared-memory
+/// names, so only letters, digits, `-` and `_` (no key-expression or path characters).
+fn is_name(text: &str) -> bool {
+    (1..=64).contains(&text.len())
+        && text
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+}
+
 fn parse_duration(text: &str) -> Result<u64, String> {
     let d = humantime::parse_duration(text.trim()).map_err(|e| e.to_string())?;
     let ns = u64::try_from(d.as_nanos()).map_err(|_| "too long".to_owned())?;
@@ -429,6 +448,12 @@ mod tests {
         assert!(e.contains("machine `gpu` is declared twice"), "{e}");
         assert!(e.contains("machine `arm` is not declared"), "{e}");
         assert!(e.contains("declared machines: gpu"), "{e}");
+        // Names become parts of network keys: wildcards and separators are refused.
+        let e = errors(
+            "machines:\n  - name: \"arm/*\"\n    endpoints: [tcp/10.0.0.2:7447]\nnodes:\n  - id: \"k*\"\n    operator: counter\n    source: once\n",
+        );
+        assert!(e.contains("`arm/*` is not a valid machine name"), "{e}");
+        assert!(e.contains("`k*` is not a valid node id"), "{e}");
     }
 
     #[test]

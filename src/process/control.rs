@@ -3,14 +3,14 @@
 //! (over zenoh). One message type per direction, every message in an [`Envelope`] that
 //! carries the protocol version, the run and the sender, encoded and checked here only.
 
-use super::{Launch, setup_err};
+use super::{Launch, RunId, setup_err};
 use crate::executor::RunError;
 use dallebot_shm::net::Net;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message changes; both ends must speak the same.
-pub const PROTOCOL: u32 = 1;
+pub const PROTOCOL: u32 = 2;
 
 /// Lines on a node process's stdout that start with this are for its launcher; any other
 /// line is the node's own output.
@@ -65,7 +65,7 @@ pub enum FromDaemon {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Envelope<T> {
     pub protocol: u32,
-    pub run: String,
+    pub run: RunId,
     pub sender: String,
     pub body: T,
 }
@@ -79,13 +79,17 @@ pub enum ProtocolError {
         "control protocol {got} from `{sender}`, this is {PROTOCOL}: run the same dallebot version everywhere"
     )]
     Version { got: u32, sender: String },
+    #[error("a control message of run `{got}` where run `{expected}` was expected")]
+    OtherRun { got: RunId, expected: RunId },
+    #[error("a control message that says it is from `{got}` on the key of `{expected}`")]
+    Sender { got: String, expected: String },
 }
 
 impl<T: Serialize + DeserializeOwned> Envelope<T> {
-    pub fn new(run: &str, sender: &str, body: T) -> Envelope<T> {
+    pub fn new(run: &RunId, sender: &str, body: T) -> Envelope<T> {
         Envelope {
             protocol: PROTOCOL,
-            run: run.to_owned(),
+            run: run.clone(),
             sender: sender.to_owned(),
             body,
         }
@@ -127,6 +131,24 @@ impl<T: Serialize + DeserializeOwned> Envelope<T> {
         line.strip_prefix(LINE_PREFIX)
             .map(|json| Envelope::from_bytes(json.as_bytes()))
     }
+
+    /// Checks that the message is about `run` and from `sender`, as the key it came on
+    /// says: a message of another run, or one that claims another sender, is refused.
+    pub fn expect(self, run: &RunId, sender: &str) -> Result<Envelope<T>, ProtocolError> {
+        if &self.run != run {
+            return Err(ProtocolError::OtherRun {
+                got: self.run,
+                expected: run.clone(),
+            });
+        }
+        if self.sender != sender {
+            return Err(ProtocolError::Sender {
+                got: self.sender,
+                expected: sender.to_owned(),
+            });
+        }
+        Ok(self)
+    }
 }
 
 /// Sends `message` on zenoh key `key`, waiting for room rather than dropping it.
@@ -138,14 +160,21 @@ pub(super) fn send<T: Serialize + DeserializeOwned>(
     net.put(key, message.to_bytes()).map_err(setup_err)
 }
 
-/// Where a daemon listens for commands.
-pub fn daemon_commands_key(machine: &str) -> String {
-    format!("dallebot-ctl/{machine}")
+/// Where the coordinator of `run` commands a machine's daemon; the daemon follows
+/// `dallebot-ctl/<machine>/*` and checks that the key's run is the message's.
+pub fn daemon_commands_key(machine: &str, run: &RunId) -> String {
+    format!("dallebot-ctl/{machine}/{run}")
 }
 
 /// Where a daemon reports on `run`; the coordinator follows `dallebot-status/<run>/*`.
-pub fn daemon_status_key(run: &str, machine: &str) -> String {
+pub fn daemon_status_key(run: &RunId, machine: &str) -> String {
     format!("dallebot-status/{run}/{machine}")
+}
+
+/// The liveliness token the coordinator of `run` holds while it runs: daemons stop the
+/// run's nodes once it is gone.
+pub fn coordinator_token(run: &RunId) -> String {
+    format!("dallebot-coordinator/{run}")
 }
 
 /// The liveliness token a daemon holds while it runs; it names the dallebot version.
@@ -156,6 +185,11 @@ pub fn daemon_token(machine: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::process::Placement;
+
+    fn run() -> RunId {
+        RunId::parse("r0123456789abcdef").unwrap()
+    }
 
     #[test]
     fn every_message_round_trips_through_its_encoding() {
@@ -168,24 +202,33 @@ mod tests {
                 error: "line one\nline two".into(),
             },
         ] {
-            let e = Envelope::new("r1", "camera", body);
+            let e = Envelope::new(&run(), "camera", body);
             let line = e.to_line();
             assert!(!line.contains('\n'), "one line: {line}");
             assert_eq!(Envelope::from_line(&line), Some(Ok(e)));
         }
         for body in [ToNode::Start, ToNode::Stop] {
-            let e = Envelope::new("r1", "launcher", body);
+            let e = Envelope::new(&run(), "launcher", body);
             assert_eq!(Envelope::from_line(&e.to_line()), Some(Ok(e)));
         }
         let deploy = ToDaemon::Deploy {
-            launch: Box::default(),
+            launch: Box::new(Launch {
+                run: run(),
+                name: "d".into(),
+                seed: 7,
+                overrides: vec![],
+                fast: true,
+                placement: Placement::default(),
+                router: vec![],
+                tls: None,
+            }),
             descriptor: "nodes: []".into(),
         };
         for body in [deploy, ToDaemon::Start, ToDaemon::Stop, ToDaemon::Abort] {
-            let e = Envelope::new("r1", "coordinator", body);
+            let e = Envelope::new(&run(), "coordinator", body);
             assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
         }
-        let e = Envelope::new("r1", "arm-pc", FromDaemon::Finished { drops: vec![] });
+        let e = Envelope::new(&run(), "arm-pc", FromDaemon::Finished { drops: vec![] });
         assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
     }
 
@@ -198,7 +241,7 @@ mod tests {
     #[test]
     fn other_versions_and_garbage_are_refused_with_a_reason() {
         let other = format!(
-            r#"{LINE_PREFIX}{{"protocol":{},"run":"r","sender":"old","body":{{"kind":"ready"}}}}"#,
+            r#"{LINE_PREFIX}{{"protocol":{},"run":"r0123456789abcdef","sender":"old","body":{{"kind":"ready"}}}}"#,
             PROTOCOL + 1
         );
         assert_eq!(
@@ -210,8 +253,10 @@ mod tests {
         );
         for bad in [
             "{",
-            r#"{"protocol":1}"#,
-            r#"{"protocol":1,"run":"r","sender":"s","body":{"kind":"launch_missiles"}}"#,
+            r#"{"protocol":2}"#,
+            r#"{"protocol":2,"run":"r0123456789abcdef","sender":"s","body":{"kind":"launch_missiles"}}"#,
+            // A run id that would be a path on the receiver's host.
+            r#"{"protocol":2,"run":"../../some/dir/victim_","sender":"s","body":{"kind":"ready"}}"#,
         ] {
             assert!(
                 matches!(
@@ -221,8 +266,20 @@ mod tests {
                 "{bad}"
             );
         }
+        // A message of another run, or one that claims another sender, is refused.
+        let other = RunId::generate();
+        let e = Envelope::new(&other, "m2", FromDaemon::Ready);
+        assert!(matches!(
+            e.clone().expect(&run(), "m2"),
+            Err(ProtocolError::OtherRun { .. })
+        ));
+        assert!(matches!(
+            e.clone().expect(&other, "m1"),
+            Err(ProtocolError::Sender { .. })
+        ));
+        assert_eq!(e.clone().expect(&other, "m2"), Ok(e));
         // A node's message is not a daemon's command.
-        let node = Envelope::new("r", "n", FromNode::Ready).to_bytes();
+        let node = Envelope::new(&run(), "n", FromNode::Ready).to_bytes();
         assert!(Envelope::<ToDaemon>::from_bytes(&node).is_err());
     }
 }

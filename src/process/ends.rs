@@ -3,7 +3,7 @@
 //! runtime sees only the transport seam's traits.
 
 use super::placement::{Placement, presence_key, presence_pattern, stream_key};
-use super::setup_err;
+use super::{RunId, setup_err};
 use crate::dataflow::{Dataflow, StreamRef};
 use crate::executor::{Event, RunError, Sink};
 use dallebot_shm::ipc::Domain;
@@ -27,7 +27,7 @@ pub(super) type Incoming = Box<dyn StreamReceiver>;
 pub(super) struct Ends<'a> {
     pub df: &'a Dataflow,
     pub place: &'a Placement,
-    pub run: &'a str,
+    pub run: &'a RunId,
     pub domain: &'a Domain,
     pub net: Option<&'a Net>,
 }
@@ -44,7 +44,7 @@ pub(super) fn incoming(
     if place.machine(df, s.node) == here {
         let sub = domain
             .subscriber(
-                &stream_key(df, s),
+                &stream_key(run, df, s),
                 &df.stream_name(s),
                 port.type_name,
                 place.shape(df, s),
@@ -55,7 +55,7 @@ pub(super) fn incoming(
         let net = net.ok_or_else(|| setup_err("a stream from another machine needs zenoh"))?;
         let sub = net
             .subscriber(
-                &stream_key(df, s),
+                &stream_key(run, df, s),
                 &df.stream_name(s),
                 port.type_name,
                 &presence_key(run, df, s, who),
@@ -75,12 +75,12 @@ pub(super) fn outgoing(
     e: &Ends<'_>,
     s: StreamRef,
 ) -> Result<(Vec<Sink>, Option<RemoteSubscribers>), RunError> {
-    let (df, place) = (e.df, e.place);
+    let (df, place, run) = (e.df, e.place, e.run);
     let mut out = Vec::new();
     if place.local_consumers(df, s) > 0 {
         let p = e
             .domain
-            .publisher(&stream_key(df, s), place.shape(df, s))
+            .publisher(&stream_key(run, df, s), place.shape(df, s))
             .map_err(setup_err)?;
         out.push(Sink::Remote(Arc::new(p)));
     }
@@ -91,7 +91,7 @@ pub(super) fn outgoing(
     let net = e
         .net
         .ok_or_else(|| setup_err("a stream to another machine needs zenoh"))?;
-    let p = net.publisher(&stream_key(df, s)).map_err(setup_err)?;
+    let p = net.publisher(&stream_key(run, df, s)).map_err(setup_err)?;
     out.push(Sink::Remote(Arc::new(p)));
     Ok((out, Some((presence_pattern(e.run, df, s), n))))
 }

@@ -1,7 +1,7 @@
 //! What a node process is told when it is launched (the launch file beside the
 //! descriptor), and the zenoh client settings that follow from it.
 
-use super::{Placement, setup_err};
+use super::{Placement, RunId, setup_err};
 use crate::dataflow::{Dataflow, Override};
 use crate::executor::RunError;
 use dallebot_shm::net::{NetConfig, Tls};
@@ -10,9 +10,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 /// What a launched node process needs to know besides the descriptor.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Launch {
-    pub run: String,
+    pub run: RunId,
     pub name: String,
     pub seed: u64,
     pub overrides: Vec<String>,

@@ -2,7 +2,7 @@
 //! die with their launcher, told to start and stop, and heard until they end.
 
 use super::control::{Envelope, FromNode, ToNode};
-use super::{Launch, POLL, READY_TIMEOUT, setup_err};
+use super::{Launch, POLL, READY_TIMEOUT, RunId, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::RunError;
 use crossbeam_channel::{Receiver, Sender};
@@ -58,7 +58,7 @@ enum Heard {
 
 /// The node processes of one machine.
 pub struct Launcher {
-    run: String,
+    run: RunId,
     children: Vec<NodeChild>,
     heard: Receiver<Heard>,
     drops: Vec<(String, u64)>,
@@ -95,8 +95,8 @@ impl Launcher {
                 exe,
                 &descriptor,
                 &launch_file,
-                k,
-                n,
+                (k, n),
+                &launch.run,
                 tx.clone(),
             )?);
         }
@@ -191,8 +191,8 @@ fn spawn_node(
     exe: &std::path::Path,
     descriptor: &std::path::Path,
     launch: &std::path::Path,
-    k: usize,
-    n: usize,
+    (k, n): (usize, usize),
+    run: &RunId,
     heard: Sender<Heard>,
 ) -> Result<NodeChild, RunError> {
     let node = &df.nodes[n];
@@ -231,7 +231,7 @@ fn spawn_node(
     let stdout = child.stdout.take().expect("piped");
     let stderr = child.stderr.take().expect("piped");
     let stderr_tail = echo_stderr(stderr);
-    hear_stdout(stdout, k, node.id.clone(), heard);
+    hear_stdout(stdout, k, (run.clone(), node.id.clone()), heard);
     Ok(NodeChild {
         id: node.id.clone(),
         stdin: child.stdin.take(),
@@ -258,11 +258,14 @@ fn echo_stderr(stderr: ChildStderr) -> Arc<Mutex<VecDeque<String>>> {
     tail
 }
 
-/// Hands what node `k` says on its stdout to the launcher; passes its other output through.
-fn hear_stdout(stdout: ChildStdout, k: usize, id: String, heard: Sender<Heard>) {
+/// Hands what node `k` (node `id` of `run`) says on its stdout to the launcher; passes its
+/// other output through.
+fn hear_stdout(stdout: ChildStdout, k: usize, (run, id): (RunId, String), heard: Sender<Heard>) {
     std::thread::spawn(move || {
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            let said = match Envelope::<FromNode>::from_line(&line) {
+            let said = match Envelope::<FromNode>::from_line(&line)
+                .map(|m| m.and_then(|m| m.expect(&run, &id)))
+            {
                 None => {
                     println!("{line}");
                     continue;
@@ -303,12 +306,4 @@ pub fn sweep_dead() {
             let _ = std::fs::remove_file(entry.path());
         }
     }
-}
-
-pub(super) fn run_id() -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!("r{:x}{:x}", std::process::id(), nanos)
 }

@@ -3,13 +3,13 @@
 //! supervises them (a daemon that stops answering ends the run within two seconds).
 
 use super::control::{
-    Envelope, FromDaemon, ToDaemon, daemon_commands_key, daemon_status_key, send,
+    Envelope, FromDaemon, ToDaemon, coordinator_token, daemon_commands_key, daemon_status_key, send,
 };
 use super::ends::Ends;
 use super::launch::client_config;
 use super::listen::{Listeners, connect_all, subscribe_all};
 use super::placement::domain_id;
-use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, VERSION, setup_err};
+use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, RunId, VERSION, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
 use dallebot_shm::ipc::Domain;
@@ -18,6 +18,9 @@ use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 type Drops = Vec<(String, u64)>;
+
+/// After a stop (Ctrl-C), machines that have not finished in this long are aborted.
+const STOP_GRACE: Duration = Duration::from_secs(10);
 
 pub(super) fn coordinate_machines(
     c: Coordination<'_>,
@@ -34,7 +37,9 @@ pub(super) fn coordinate_machines(
     let here = place.coordinator.as_deref().expect("machines are declared");
     let net = connect(df, here, options)?;
     check_daemons(df, &net)?;
-    let machines = Machines::follow(df, run, &net)?;
+    // Held for the whole run: the daemons stop the run's nodes once it is gone.
+    let _token = net.announce(&coordinator_token(run)).map_err(setup_err)?;
+    let machines = Machines::follow(df, run, here, &net)?;
     let domain = Domain::open(&domain_id(run, Some(here)), "coordinator").map_err(setup_err)?;
     let ends = Ends {
         df,
@@ -113,14 +118,21 @@ fn check_daemons(df: &Dataflow, net: &Net) -> Result<(), RunError> {
 /// The daemons of one run, as the coordinator follows them.
 struct Machines<'a> {
     df: &'a Dataflow,
-    run: &'a str,
+    run: &'a RunId,
+    /// The coordinator's own machine, whose daemon is its router.
+    here: &'a str,
     net: &'a Net,
     liveness: NetWatch,
     statuses: NetInbox,
 }
 
 impl<'a> Machines<'a> {
-    fn follow(df: &'a Dataflow, run: &'a str, net: &'a Net) -> Result<Machines<'a>, RunError> {
+    fn follow(
+        df: &'a Dataflow,
+        run: &'a RunId,
+        here: &'a str,
+        net: &'a Net,
+    ) -> Result<Machines<'a>, RunError> {
         let liveness = net.watch("dallebot-daemon/**").map_err(setup_err)?;
         let statuses = net
             .listen(&daemon_status_key(run, "*"))
@@ -128,6 +140,7 @@ impl<'a> Machines<'a> {
         Ok(Machines {
             df,
             run,
+            here,
             net,
             liveness,
             statuses,
@@ -136,7 +149,7 @@ impl<'a> Machines<'a> {
 
     fn tell(&self, machine: &str, what: ToDaemon) -> Result<(), RunError> {
         let message = Envelope::new(self.run, "coordinator", what);
-        send(self.net, &daemon_commands_key(machine), &message)
+        send(self.net, &daemon_commands_key(machine, self.run), &message)
     }
 
     /// Tells every machine, as far as it can be reached (for aborts: nothing to do more).
@@ -160,21 +173,42 @@ impl<'a> Machines<'a> {
         Ok(())
     }
 
-    /// A machine that went away is an error; otherwise the next status within one poll.
+    /// A machine of the run that went away is an error, and so is the loss of this
+    /// machine's own daemon (the coordinator's router); otherwise the next status within
+    /// one poll. A status that is not a daemon's of this run is refused and said.
     fn watch(&self, phase: &str) -> Result<Option<(String, FromDaemon)>, RunError> {
-        if let Some(key) = self.liveness.gone() {
+        while let Some(key) = self.liveness.gone() {
             let m = key.split('/').nth(1).unwrap_or("?");
+            if self.df.machines.iter().any(|x| x.name == m) {
+                return Err(setup_err(format!(
+                    "machine `{m}` stopped answering ({phase})"
+                )));
+            }
+        }
+        if self.net.routers() == 0 {
             return Err(setup_err(format!(
-                "machine `{m}` stopped answering ({phase})"
+                "lost the link to this machine's daemon (machine `{}`) ({phase})",
+                self.here
             )));
         }
         let Ok(Some((key, bytes))) = self.statuses.recv_timeout(POLL) else {
             return Ok(None);
         };
-        let status = Envelope::<FromDaemon>::from_bytes(&bytes)
-            .map_err(|e| setup_err(format!("a daemon's status: {e}")))?;
         let machine = key.rsplit('/').next().unwrap_or("");
-        Ok(Some((machine.to_owned(), status.body)))
+        let known = self.df.machines.iter().any(|m| m.name == machine);
+        let status =
+            Envelope::<FromDaemon>::from_bytes(&bytes).and_then(|s| s.expect(self.run, machine));
+        match status {
+            Ok(s) if known => Ok(Some((machine.to_owned(), s.body))),
+            Ok(_) => {
+                eprintln!("coordinator: refused a status on `{key}`: not a machine of this run");
+                Ok(None)
+            }
+            Err(e) => {
+                eprintln!("coordinator: refused a status on `{key}`: {e}");
+                Ok(None)
+            }
+        }
     }
 
     fn await_ready(&self) -> Result<(), RunError> {
@@ -205,13 +239,29 @@ impl<'a> Machines<'a> {
         }
         let mut finished = BTreeSet::new();
         let mut drops = Vec::new();
-        let mut stopping = false;
+        let mut stopping: Option<Instant> = None;
         while finished.len() < self.df.machines.len() {
-            if !stopping && options.stop_requested() {
-                stopping = true;
-                for m in &self.df.machines {
-                    self.tell(&m.name, ToDaemon::Stop)?;
+            match stopping {
+                None if options.stop_requested() => {
+                    stopping = Some(Instant::now());
+                    for m in &self.df.machines {
+                        self.tell(&m.name, ToDaemon::Stop)?;
+                    }
                 }
+                Some(at) if at.elapsed() > STOP_GRACE => {
+                    let waiting: Vec<&str> = self
+                        .df
+                        .machines
+                        .iter()
+                        .map(|m| m.name.as_str())
+                        .filter(|m| !finished.contains(*m))
+                        .collect();
+                    return Err(setup_err(format!(
+                        "stopped: machines {} did not finish within {STOP_GRACE:?} of the stop",
+                        waiting.join(", ")
+                    )));
+                }
+                _ => {}
             }
             match self.watch("during the run")? {
                 Some((m, FromDaemon::Finished { drops: d })) => {

@@ -26,12 +26,14 @@ mod local;
 mod machines;
 mod node;
 pub mod placement;
+mod run_id;
 
-pub use daemon::daemon;
+pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};
 pub use launcher::{Launcher, sweep_dead};
 pub use node::{node_main, node_process};
 pub use placement::{Placement, stream_key};
+pub use run_id::{BadRunId, RunId};
 
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
@@ -78,7 +80,7 @@ pub fn run(
     options: ProcessOptions,
     tap: Option<Box<dyn Tap>>,
 ) -> Result<RunReport, RunError> {
-    let run = launcher::run_id();
+    let run = RunId::generate();
     let place = Placement::new(df, options.machine.as_deref())?;
     sweep_dead();
     let c = Coordination {
@@ -99,7 +101,7 @@ pub fn run(
 /// One run being coordinated: what runs, under which id, where each node runs, and how.
 struct Coordination<'a> {
     df: &'a Dataflow,
-    run: &'a str,
+    run: &'a RunId,
     place: &'a Placement,
     options: &'a ProcessOptions,
 }
@@ -108,7 +110,7 @@ impl Coordination<'_> {
     /// What every node process of the run is told.
     fn launch(&self) -> Launch {
         Launch {
-            run: self.run.to_owned(),
+            run: self.run.clone(),
             name: self.df.name.clone(),
             seed: self.df.seed,
             overrides: self.df.overrides.iter().map(|o| o.to_string()).collect(),

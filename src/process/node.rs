@@ -14,19 +14,24 @@ use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::Net;
 use dallebot_shm::wire::WireEvent;
 use std::path::Path;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 /// The whole node process: reads the descriptor and launch files, runs the node and tells
 /// the launcher how it ended. Returns whether it succeeded.
 pub fn node_process(descriptor: &Path, launch: &Path, node_id: &str) -> bool {
-    let launch = read_launch(launch);
-    // A launch file that cannot be read has no run id; the launcher hears the failure all
-    // the same (it reads its own node's stdout).
-    let run = launch.as_ref().map(|l| l.run.clone()).unwrap_or_default();
-    let ran = launch.and_then(|launch| {
-        let text = read(descriptor)?;
+    let launch = match read_launch(launch) {
+        Ok(l) => l,
+        // Without a run id there is nothing to say on stdout; the launcher reports the
+        // exit status with this line of stderr.
+        Err(e) => {
+            eprintln!("node `{node_id}`: {e}");
+            return false;
+        }
+    };
+    let run = launch.run.clone();
+    let ran = read(descriptor).and_then(|text| {
         let df = launch.dataflow(&descriptor.display().to_string(), &text)?;
         node_main(&df, &launch, node_id)
     });
@@ -75,10 +80,11 @@ pub fn node_main(
         net: net.as_ref(),
     };
     let (sinks, remote) = open_outputs(&ends, index)?;
+    let broken = Broken::default();
     let inputs = df.nodes[index]
         .inputs
         .iter()
-        .map(|input| open_input(&ends, node_id, here, input).map(Some))
+        .map(|input| open_input(&ends, node_id, here, input, &broken).map(Some))
         .collect::<Result<Vec<_>, _>>()?;
     // Remote subscribers announce themselves once subscribed: wait for all of them.
     if let Some(net) = &net {
@@ -104,8 +110,17 @@ pub fn node_main(
     );
     // Let zenoh deliver what was put before the session closes.
     drop(net);
-    result
+    // An input that ended because its stream broke says why, not just that it ended.
+    match (result, broken.lock().expect("broken").take()) {
+        (Err(RunError::UpstreamGone { node }), Some(error)) => {
+            Err(RunError::Transport { node, error })
+        }
+        (result, _) => result,
+    }
 }
+
+/// The first reason an input's stream broke (undecodable bytes, a message out of order).
+type Broken = Arc<Mutex<Option<String>>>;
 
 /// Whether node `index` has a stream to or from another machine.
 fn needs_net(df: &Dataflow, launch: &Launch, index: usize) -> bool {
@@ -156,6 +171,7 @@ fn open_input(
     node_id: &str,
     here: Option<&str>,
     input: &Input,
+    broken: &Broken,
 ) -> Result<Receiver<Event>, RunError> {
     let who = format!("{node_id}-{}", input.name);
     let sub = incoming(ends, input.from, here, &who)?;
@@ -165,7 +181,8 @@ fn open_input(
     } else {
         crossbeam_channel::bounded(input.depth)
     };
-    let what = format!("node `{node_id}`, input `{}`", input.name);
+    let what = format!("input `{}`", input.name);
+    let broken = broken.clone();
     std::thread::spawn(move || {
         loop {
             match sub.recv_timeout(POLL) {
@@ -177,9 +194,12 @@ fn open_input(
                     }
                 }
                 Ok(None) => {}
-                // Dropping `tx` without an end tells the node its upstream is gone.
+                // Dropping `tx` without an end ends the node, with this reason.
                 Err(e) => {
-                    eprintln!("{what}: {e}");
+                    broken
+                        .lock()
+                        .expect("broken")
+                        .get_or_insert(format!("{what}: {e}"));
                     return;
                 }
             }

@@ -1,7 +1,7 @@
 //! Where things run: each node's machine and the coordinator's, and what follows from it
 //! for every stream (its shared-memory shape, its local and remote consumers, its names).
 
-use super::setup_err;
+use super::{RunId, setup_err};
 use crate::dataflow::{Dataflow, StreamRef};
 use crate::executor::RunError;
 use dallebot_shm::ipc::StreamShape;
@@ -94,31 +94,33 @@ impl Placement {
     }
 }
 
-/// `dallebot/<dataflow>/<node>/<output>`: the stream's name on every transport.
-pub fn stream_key(df: &Dataflow, s: StreamRef) -> String {
+/// `dallebot/<run>/<node>/<output>`: the stream's name on every transport. The run id
+/// keeps runs apart: two runs of one descriptor on the same machines share no key.
+pub fn stream_key(run: &RunId, df: &Dataflow, s: StreamRef) -> String {
     let node = &df.nodes[s.node];
     format!(
-        "dallebot/{}/{}/{}",
-        df.name, node.id, node.spec.outputs[s.output].name
+        "dallebot/{run}/{}/{}",
+        node.id, node.spec.outputs[s.output].name
     )
 }
 
 /// Liveliness tokens of a stream's zenoh subscribers.
-pub(super) fn presence_pattern(run: &str, df: &Dataflow, s: StreamRef) -> String {
+pub(super) fn presence_pattern(run: &RunId, df: &Dataflow, s: StreamRef) -> String {
+    let node = &df.nodes[s.node];
     format!(
-        "dallebot-sub/{run}/{}/*",
-        stream_key(df, s).replace('/', "_")
+        "dallebot-sub/{run}/{}_{}/*",
+        node.id, node.spec.outputs[s.output].name
     )
 }
 
-pub(super) fn presence_key(run: &str, df: &Dataflow, s: StreamRef, who: &str) -> String {
+pub(super) fn presence_key(run: &RunId, df: &Dataflow, s: StreamRef, who: &str) -> String {
     presence_pattern(run, df, s).replace('*', who)
 }
 
 /// The shared-memory namespace of `run` on `machine`.
-pub(super) fn domain_id(run: &str, machine: Option<&str>) -> String {
+pub(super) fn domain_id(run: &RunId, machine: Option<&str>) -> String {
     match machine {
-        None => run.to_owned(),
+        None => run.to_string(),
         Some(m) => {
             let m: String = m.chars().filter(|c| c.is_ascii_alphanumeric()).collect();
             format!("{run}{m}")
@@ -183,10 +185,14 @@ nodes:
         assert_eq!(place.local_consumers(&df, tick), 2);
         assert_eq!(place.remote_consumers(&df, tick), 1);
         assert_eq!(place.shape(&df, tick).subscribers, 2);
-        assert_eq!(stream_key(&df, tick), "dallebot/placed/tick/n");
+        let run = RunId::parse("r0123456789abcdef").unwrap();
         assert_eq!(
-            presence_key("r1", &df, tick, "there-n"),
-            "dallebot-sub/r1/dallebot_placed_tick_n/there-n"
+            stream_key(&run, &df, tick),
+            "dallebot/r0123456789abcdef/tick/n"
+        );
+        assert_eq!(
+            presence_key(&run, &df, tick, "there-n"),
+            "dallebot-sub/r0123456789abcdef/tick_n/there-n"
         );
     }
 
@@ -199,7 +205,11 @@ nodes:
         assert_eq!(place.coordinator, None);
         let tick = StreamRef { node: 0, output: 0 };
         assert_eq!(place.remote_consumers(&df, tick), 0);
-        assert_eq!(domain_id("r1", None), "r1");
-        assert_eq!(domain_id("r1", Some("arm-pc.lab")), "r1armpclab");
+        let run = RunId::parse("r0123456789abcdef").unwrap();
+        assert_eq!(domain_id(&run, None), "r0123456789abcdef");
+        assert_eq!(
+            domain_id(&run, Some("arm-pc.lab")),
+            "r0123456789abcdefarmpclab"
+        );
     }
 }
