@@ -716,10 +716,8 @@ fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
         .wait_alive("dallebot-daemon/*/*", 3, Duration::from_secs(20))
         .is_err()
     {
-        panic!(
-            "{:?}",
-            back.alive("dallebot-daemon/**", Duration::from_secs(1))
-        );
+        let seen = back.alive("dallebot-daemon/**", Duration::from_secs(1));
+        panic!("the restarted daemon does not see all three: {seen:?}");
     }
     let short = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     std::fs::write(&file, &short).unwrap();

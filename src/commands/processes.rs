@@ -11,8 +11,8 @@ pub struct DaemonArgs {
     /// This machine's name, as the descriptor's `machines` list says it.
     #[arg(long)]
     machine: String,
-    /// Take this machine's endpoints (to listen on) and the others' (to connect to)
-    /// from a descriptor's `machines`.
+    /// Take from a descriptor's `machines` this machine's endpoints (to listen on) and
+    /// those of the machines listed before it (to connect to; later ones connect here).
     #[arg(long)]
     descriptor: Option<PathBuf>,
     /// Endpoints to listen on, e.g. `tcp/192.168.1.20:7447` (repeatable).
@@ -49,7 +49,11 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
             );
         };
         listen.extend(me.endpoints.iter().cloned());
-        for m in df.machines.iter().filter(|m| m.name != machine) {
+        // Each pair of machines is joined once: a daemon dials the machines listed before
+        // its own and waits for the later ones to dial it. Two routers that dial each
+        // other at once (a daemon restarted while the others retry) can end up with no
+        // link at all.
+        for m in df.machines.iter().take_while(|m| m.name != machine) {
             connect.extend(m.endpoints.iter().cloned());
         }
     }
