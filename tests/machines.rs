@@ -68,6 +68,28 @@ fn loopback_daemons(file: &std::path::Path) -> Daemons {
     )
 }
 
+/// `text` as `three.yaml` in a temporary folder of its own.
+fn descriptor_file(text: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("three.yaml");
+    std::fs::write(&file, text).unwrap();
+    (dir, file)
+}
+
+fn recorded_digest(recording: &str) -> String {
+    let o = dallebot(&["inspect", recording, "--json"]);
+    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    j["digest"].as_str().unwrap().to_owned()
+}
+
+/// Runs `file` (whose text is `text`) on the daemons, recorded, and compares digests.
+fn assert_run_gives_the_in_process_digest(file: &std::path::Path, text: &str) {
+    let rec = file.with_extension("mcap");
+    let o = dallebot(&["run", path_str(file), "--fast", "--record", path_str(&rec)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(text));
+}
+
 fn in_process_digest(text: &str) -> String {
     let df = Dataflow::from_text("three.yaml", text, &dallebot::registry(), &[]).unwrap();
     executor::run(&df, RunOptions::default(), None)
@@ -80,16 +102,9 @@ fn three_machines_on_loopback_give_the_in_process_digest() {
     let base = 20000 + (std::process::id() % 20000) as u16;
     let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
-    let rec = dir.path().join("three.mcap");
-    let o = dallebot(&["run", path_str(&file), "--fast", "--record", path_str(&rec)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = dallebot(&["inspect", path_str(&rec), "--json"]);
-    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&text));
+    assert_run_gives_the_in_process_digest(&file, &text);
 }
 
 #[test]
@@ -97,9 +112,7 @@ fn a_missing_daemon_is_named() {
     let base = 40000 + (std::process::id() % 20000) as u16;
     let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 3, "10ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     // Only machine a has a daemon.
     let _daemons = Daemons(vec![
         Command::new(exe())
@@ -132,9 +145,7 @@ fn ctrl_c_stops_every_node_on_every_machine_and_cleans_shared_memory() {
     let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
     // Paced: 200 ticks of 50 ms would run for ten seconds.
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     let daemons = loopback_daemons(&file);
     let run = Command::new(exe())
         .args(["run", path_str(&file)])
@@ -326,9 +337,10 @@ fn three_network_namespaces_and_a_killed_daemon() {
     .output()
     .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = dallebot(&["inspect", path_str(&dir.path().join("n.mcap")), "--json"]);
-    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&text));
+    assert_eq!(
+        recorded_digest(path_str(&dir.path().join("n.mcap"))),
+        in_process_digest(&text)
+    );
     drop(d);
 
     // A long paced run; the middle machine's daemon dies.
@@ -481,9 +493,7 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     let _one = one_at_a_time();
     let eps = endpoints(0);
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (dir, file) = descriptor_file(&text);
     let log = dir.path().join("a.log");
     let _daemons = daemons_logging(&file, &log);
     // What the old daemon removed: `<root>/<run id><machine>` with the run id unchecked.
@@ -553,12 +563,7 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
         "mine"
     );
     // The daemons serve the next legitimate run as if nothing had happened.
-    let rec = dir.path().join("after.mcap");
-    let o = dallebot(&["run", path_str(&file), "--fast", "--record", path_str(&rec)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = dallebot(&["inspect", path_str(&rec), "--json"]);
-    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&text));
+    assert_run_gives_the_in_process_digest(&file, &text);
 }
 
 #[test]
@@ -566,9 +571,7 @@ fn injected_and_replayed_stream_data_fail_the_run_naming_the_stream() {
     let _one = one_at_a_time();
     let eps = endpoints(1);
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "20ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
     let peer = peer(&eps[0]);
     let sniffer = peer.listen("dallebot/*/tick/n").unwrap();
@@ -609,9 +612,7 @@ fn two_runs_of_one_descriptor_at_once_each_give_the_digest_of_one() {
     let _one = one_at_a_time();
     let eps = endpoints(2);
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
     let runs: Vec<_> = ["one", "two"]
         .iter()
@@ -634,9 +635,7 @@ fn two_runs_of_one_descriptor_at_once_each_give_the_digest_of_one() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        let o = dallebot(&["inspect", path_str(&rec), "--json"]);
-        let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-        assert_eq!(j["digest"].as_str().unwrap(), expected);
+        assert_eq!(recorded_digest(path_str(&rec)), expected);
     }
 }
 
@@ -645,9 +644,7 @@ fn a_killed_coordinator_leaves_no_node_and_no_shared_memory() {
     let _one = one_at_a_time();
     let eps = endpoints(3);
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     let daemons = loopback_daemons(&file);
     let mut run = Command::new(exe())
         .args(["run", path_str(&file)])
@@ -673,9 +670,7 @@ fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
     let _one = one_at_a_time();
     let eps = endpoints(4);
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("three.yaml");
-    std::fs::write(&file, &text).unwrap();
+    let (_dir, file) = descriptor_file(&text);
     let mut daemons = loopback_daemons(&file);
     let run = Command::new(exe())
         .args(["run", path_str(&file)])
@@ -721,12 +716,7 @@ fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
     }
     let short = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     std::fs::write(&file, &short).unwrap();
-    let rec = dir.path().join("next.mcap");
-    let o = dallebot(&["run", path_str(&file), "--fast", "--record", path_str(&rec)]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = dallebot(&["inspect", path_str(&rec), "--json"]);
-    let j: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(j["digest"].as_str().unwrap(), in_process_digest(&short));
+    assert_run_gives_the_in_process_digest(&file, &short);
 }
 
 #[test]
