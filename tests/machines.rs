@@ -425,6 +425,21 @@ fn peer(endpoint: &str) -> dallebot::shm::net::Net {
     .unwrap()
 }
 
+/// A paced run of `file` half a second into its run: the coordinator, a node process per
+/// daemon and the run id.
+fn started(file: &std::path::Path, daemons: &Daemons) -> (Child, Vec<u32>, String) {
+    let run = Command::new(exe())
+        .args(["run", path_str(file)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let nodes = nodes_of(daemons);
+    let run_id = run_of(nodes[0]);
+    std::thread::sleep(Duration::from_millis(500));
+    (run, nodes, run_id)
+}
+
 /// The node processes of a run, one per daemon, once every machine has one.
 fn nodes_of(daemons: &Daemons) -> Vec<u32> {
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -646,15 +661,7 @@ fn a_killed_coordinator_leaves_no_node_and_no_shared_memory() {
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
     let (_dir, file) = descriptor_file(&text);
     let daemons = loopback_daemons(&file);
-    let mut run = Command::new(exe())
-        .args(["run", path_str(&file)])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let nodes = nodes_of(&daemons);
-    let run_id = run_of(nodes[0]);
-    std::thread::sleep(Duration::from_millis(500));
+    let (mut run, nodes, run_id) = started(&file, &daemons);
     run.kill().unwrap();
     run.wait().unwrap();
     wait_gone(
@@ -672,15 +679,7 @@ fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
     let (_dir, file) = descriptor_file(&text);
     let mut daemons = loopback_daemons(&file);
-    let run = Command::new(exe())
-        .args(["run", path_str(&file)])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let nodes = nodes_of(&daemons);
-    let run_id = run_of(nodes[0]);
-    std::thread::sleep(Duration::from_millis(500));
+    let (run, nodes, run_id) = started(&file, &daemons);
     let killed = Instant::now();
     daemons.0[0].kill().unwrap();
     daemons.0[0].wait().unwrap();
