@@ -125,8 +125,8 @@ fn a_missing_daemon_is_named() {
     assert_clear_failure(
         &o,
         &[
-            "no daemon answers for machine `b`",
-            "dallebot daemon --machine b",
+            "is `dallebot daemon --machine b` running and listening on",
+            &format!("tcp/{}", eps[1]),
         ],
     );
     // And with no daemon at all, the coordinator cannot even connect.
@@ -415,14 +415,27 @@ fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
 
 /// A zenoh client of machine a's daemon without credentials, as any peer on the LAN.
 fn peer(endpoint: &str) -> dallebot::shm::net::Net {
+    peer_as(endpoint, None).unwrap()
+}
+
+/// A zenoh client of a daemon proving `user` and `password`, if given.
+fn peer_as(
+    endpoint: &str,
+    user: Option<(&str, &str)>,
+) -> Result<dallebot::shm::net::Net, dallebot::shm::net::NetError> {
     dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
         router: false,
         listen: vec![],
         connect: vec![format!("tcp/{endpoint}")],
         tls: None,
         connect_timeout: Duration::from_secs(3),
+        auth: user.map(|(user, password)| dallebot::shm::net::Credentials {
+            user: user.into(),
+            password: password.into(),
+            dictionary: None,
+        }),
+        ..Default::default()
     })
-    .unwrap()
 }
 
 /// A paced run of `file` half a second into its run: the coordinator, a node process per
@@ -729,4 +742,116 @@ fn a_daemon_on_the_network_without_authentication_is_refused() {
             "--insecure",
         ],
     );
+}
+
+#[test]
+fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_keys() {
+    use std::os::unix::fs::PermissionsExt;
+    let _one = one_at_a_time();
+    let eps = endpoints(5);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms");
+    let (dir, file) = descriptor_file(&text);
+    let auth = dir.path().join("lab.auth");
+    std::fs::write(&auth, "coordinator:c-7f3a\ndaemon:d-91bc\nnode:n-22e0\n").unwrap();
+    std::fs::set_permissions(&auth, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let log = dir.path().join("a.log");
+    let _daemons = Daemons(
+        ["a", "b", "c"]
+            .iter()
+            .map(|m| {
+                let err = match *m {
+                    "a" => Stdio::from(std::fs::File::create(&log).unwrap()),
+                    _ => Stdio::null(),
+                };
+                Command::new(exe())
+                    .args(["daemon", "--machine", m, "--descriptor", path_str(&file)])
+                    .args(["--auth", path_str(&auth)])
+                    .stderr(err)
+                    .spawn()
+                    .unwrap()
+            })
+            .collect(),
+    );
+    wait_for_log(&log, "listening on");
+    // No password, a wrong one, a user that is not a role: no session at all.
+    for user in [
+        None,
+        Some(("coordinator", "guess")),
+        Some(("root", "c-7f3a")),
+    ] {
+        assert!(peer_as(&eps[0], user).is_err(), "{user:?} connected");
+    }
+    // A daemon's password cannot command a daemon, nor can a node's; the coordinator's
+    // can (the deployment below is refused by the daemon itself: it has no coordinator).
+    let deploy = |run: &str| {
+        let launch = serde_json::json!({
+            "run": run, "name": "three", "seed": 7, "overrides": [], "fast": true,
+            "placement": {"coordinator": "a"}, "router": [format!("tcp/{}", eps[0])],
+        });
+        serde_json::json!({
+            "protocol": 2, "run": run, "sender": "coordinator",
+            "body": {"kind": "deploy", "launch": launch, "descriptor": text},
+        })
+        .to_string()
+        .into_bytes()
+    };
+    for (user, password, run) in [
+        ("daemon", "d-91bc", "r00000000000000d1"),
+        ("node", "n-22e0", "r00000000000000d2"),
+        ("coordinator", "c-7f3a", "r00000000000000d3"),
+    ] {
+        let p = peer_as(&eps[0], Some((user, password))).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        p.put(&format!("dallebot-ctl/a/{run}"), deploy(run))
+            .unwrap();
+    }
+    let said = wait_for_log(&log, "r00000000000000d3");
+    assert!(
+        said.contains("run `r00000000000000d3`: no coordinator"),
+        "{said}"
+    );
+    assert!(!said.contains("d1") && !said.contains("d2"), "{said}");
+
+    // During a legitimate run, a holder of the daemon password forges a stop and an abort
+    // for every machine and a failed status: the run goes on to its end, whole.
+    let rec = dir.path().join("run.mcap");
+    let run = Command::new(exe())
+        .args(["run", path_str(&file), "--record", path_str(&rec)])
+        .args(["--auth", path_str(&auth)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let forger = peer_as(&eps[0], Some(("daemon", "d-91bc"))).unwrap();
+    let sniffer = forger.listen("dallebot/*/tick/n").unwrap();
+    let (key, _) = loop {
+        if let Some(sample) = sniffer.recv_timeout(Duration::from_secs(20)).unwrap() {
+            break sample;
+        }
+    };
+    let run_id = key.split('/').nth(1).unwrap().to_owned();
+    let command = |kind: &str| {
+        serde_json::json!({"protocol": 2, "run": run_id, "sender": "coordinator", "body": {"kind": kind}})
+            .to_string()
+            .into_bytes()
+    };
+    for m in ["a", "b", "c"] {
+        for kind in ["stop", "abort"] {
+            forger
+                .put(&format!("dallebot-ctl/{m}/{run_id}"), command(kind))
+                .unwrap();
+        }
+    }
+    let failed = serde_json::json!({"protocol": 2, "run": run_id, "sender": "b",
+        "body": {"kind": "failed", "error": "forged"}});
+    forger
+        .put(
+            &format!("dallebot-status/{run_id}/b"),
+            failed.to_string().into_bytes(),
+        )
+        .unwrap();
+    let out = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(&text));
 }
