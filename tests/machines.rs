@@ -392,8 +392,9 @@ fn endpoints(k: u16) -> Vec<String> {
     (0..3).map(|i| format!("127.0.0.1:{}", base + i)).collect()
 }
 
-/// Daemons for a, b and c of `file`, machine a's stderr kept in `a_log`.
-fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
+/// Daemons for a, b and c of `file` with `extra` arguments, machine a's stderr kept in
+/// `a_log`.
+fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path, extra: &[&str]) -> Daemons {
     Daemons(
         ["a", "b", "c"]
             .iter()
@@ -405,6 +406,7 @@ fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
                 };
                 Command::new(exe())
                     .args(["daemon", "--machine", m, "--descriptor", path_str(file)])
+                    .args(extra)
                     .stderr(err)
                     .spawn()
                     .unwrap()
@@ -505,6 +507,19 @@ fn wait_no_shared_memory(run: &str, machines: &[&str], within: Duration) {
     }
 }
 
+/// A deployment of `text` to machine a (at `a_endpoint`) as the coordinator would send it,
+/// written by hand as a peer would.
+fn deploy_message(run: &str, a_endpoint: &str, text: &str) -> serde_json::Value {
+    let launch = serde_json::json!({
+        "run": run, "name": "three", "seed": 7, "overrides": [], "fast": true,
+        "placement": {"coordinator": "a"}, "router": [format!("tcp/{a_endpoint}")],
+    });
+    serde_json::json!({
+        "protocol": 2, "run": run, "sender": "coordinator",
+        "body": {"kind": "deploy", "launch": launch, "descriptor": text},
+    })
+}
+
 fn wait_for_log(log: &std::path::Path, needle: &str) -> String {
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
@@ -523,7 +538,7 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     let (dir, file) = descriptor_file(&text);
     let log = dir.path().join("a.log");
-    let _daemons = daemons_logging(&file, &log);
+    let _daemons = daemons_logging(&file, &log, &[]);
     // What the old daemon removed: `<root>/<run id><machine>` with the run id unchecked.
     let victim = dir.path().join("victim_a");
     std::fs::create_dir(&victim).unwrap();
@@ -534,25 +549,9 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     peer.wait_alive("dallebot-daemon/a/*", 1, Duration::from_secs(10))
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let launch = serde_json::json!({
-        "run": traversal, "name": "three", "seed": 7, "overrides": [], "fast": true,
-        "placement": {"coordinator": "a"}, "router": [format!("tcp/{}", eps[0])], "tls": null,
-    });
-    let deploy = |run: &str| {
-        serde_json::json!({
-            "protocol": 2, "run": run, "sender": "coordinator",
-            "body": {"kind": "deploy", "launch": launch, "descriptor": text},
-        })
-        .to_string()
-        .into_bytes()
-    };
+    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
     let std_run = "r00000000000000aa";
-    let mut launch_ok = launch.clone();
-    launch_ok["run"] = std_run.into();
-    let without_coordinator = serde_json::json!({
-        "protocol": 2, "run": std_run, "sender": "coordinator",
-        "body": {"kind": "deploy", "launch": launch_ok, "descriptor": text},
-    });
+    let without_coordinator = deploy_message(std_run, &eps[0], &text);
     let mut as_a_daemon = without_coordinator.clone();
     as_a_daemon["sender"] = "b".into();
     for (key, bytes) in [
@@ -755,23 +754,7 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
     std::fs::write(&auth, "coordinator:c-7f3a\ndaemon:d-91bc\nnode:n-22e0\n").unwrap();
     std::fs::set_permissions(&auth, std::fs::Permissions::from_mode(0o600)).unwrap();
     let log = dir.path().join("a.log");
-    let _daemons = Daemons(
-        ["a", "b", "c"]
-            .iter()
-            .map(|m| {
-                let err = match *m {
-                    "a" => Stdio::from(std::fs::File::create(&log).unwrap()),
-                    _ => Stdio::null(),
-                };
-                Command::new(exe())
-                    .args(["daemon", "--machine", m, "--descriptor", path_str(&file)])
-                    .args(["--auth", path_str(&auth)])
-                    .stderr(err)
-                    .spawn()
-                    .unwrap()
-            })
-            .collect(),
-    );
+    let _daemons = daemons_logging(&file, &log, &["--auth", path_str(&auth)]);
     wait_for_log(&log, "listening on");
     // No password, a wrong one, a user that is not a role: no session at all.
     for user in [
@@ -783,18 +766,7 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
     }
     // A daemon's password cannot command a daemon, nor can a node's; the coordinator's
     // can (the deployment below is refused by the daemon itself: it has no coordinator).
-    let deploy = |run: &str| {
-        let launch = serde_json::json!({
-            "run": run, "name": "three", "seed": 7, "overrides": [], "fast": true,
-            "placement": {"coordinator": "a"}, "router": [format!("tcp/{}", eps[0])],
-        });
-        serde_json::json!({
-            "protocol": 2, "run": run, "sender": "coordinator",
-            "body": {"kind": "deploy", "launch": launch, "descriptor": text},
-        })
-        .to_string()
-        .into_bytes()
-    };
+    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
     for (user, password, run) in [
         ("daemon", "d-91bc", "r00000000000000d1"),
         ("node", "n-22e0", "r00000000000000d2"),
