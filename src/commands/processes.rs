@@ -68,7 +68,6 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         listen,
         connect,
         tls: tls.paths(),
-        auth: tls.auth()?,
         insecure,
         exe,
     };

@@ -221,7 +221,6 @@ mod tests {
                 placement: Placement::default(),
                 router: vec![],
                 tls: None,
-                auth: None,
             }),
             descriptor: "nodes: []".into(),
         };

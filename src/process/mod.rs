@@ -16,7 +16,6 @@
 //! with several it deploys to each machine's `dallebot daemon` over zenoh and watches their
 //! liveliness: a machine that stops answering is reported within two seconds.
 
-mod auth;
 pub mod control;
 mod daemon;
 mod ends;
@@ -29,7 +28,6 @@ mod node;
 pub mod placement;
 mod run_id;
 
-pub use auth::AuthFile;
 pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};
 pub use launcher::{Launcher, sweep_dead};
@@ -64,8 +62,6 @@ pub struct ProcessOptions {
     /// The machine this run is started on (multi-machine descriptors).
     pub machine: Option<String>,
     pub tls: Option<TlsPaths>,
-    /// zenoh user/password authentication (`--auth FILE`).
-    pub auth: Option<AuthFile>,
 }
 
 impl ProcessOptions {
@@ -122,7 +118,6 @@ impl Coordination<'_> {
             placement: self.place.clone(),
             router: vec![],
             tls: self.options.tls.clone(),
-            auth: None,
         }
     }
 }
