@@ -125,8 +125,8 @@ fn a_missing_daemon_is_named() {
     assert_clear_failure(
         &o,
         &[
-            "no daemon answers for machine `b`",
-            "dallebot daemon --machine b",
+            "is `dallebot daemon --machine b` running and listening on",
+            &format!("tcp/{}", eps[1]),
         ],
     );
     // And with no daemon at all, the coordinator cannot even connect.
@@ -392,8 +392,9 @@ fn endpoints(k: u16) -> Vec<String> {
     (0..3).map(|i| format!("127.0.0.1:{}", base + i)).collect()
 }
 
-/// Daemons for a, b and c of `file`, machine a's stderr kept in `a_log`.
-fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
+/// Daemons for a, b and c of `file` with `extra` arguments, machine a's stderr kept in
+/// `a_log`.
+fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path, extra: &[&str]) -> Daemons {
     Daemons(
         ["a", "b", "c"]
             .iter()
@@ -405,6 +406,7 @@ fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
                 };
                 Command::new(exe())
                     .args(["daemon", "--machine", m, "--descriptor", path_str(file)])
+                    .args(extra)
                     .stderr(err)
                     .spawn()
                     .unwrap()
@@ -415,14 +417,27 @@ fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path) -> Daemons {
 
 /// A zenoh client of machine a's daemon without credentials, as any peer on the LAN.
 fn peer(endpoint: &str) -> dallebot::shm::net::Net {
+    peer_as(endpoint, None).unwrap()
+}
+
+/// A zenoh client of a daemon proving `user` and `password`, if given.
+fn peer_as(
+    endpoint: &str,
+    user: Option<(&str, &str)>,
+) -> Result<dallebot::shm::net::Net, dallebot::shm::net::NetError> {
     dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
         router: false,
         listen: vec![],
         connect: vec![format!("tcp/{endpoint}")],
         tls: None,
         connect_timeout: Duration::from_secs(3),
+        auth: user.map(|(user, password)| dallebot::shm::net::Credentials {
+            user: user.into(),
+            password: password.into(),
+            dictionary: None,
+        }),
+        ..Default::default()
     })
-    .unwrap()
 }
 
 /// A paced run of `file` half a second into its run: the coordinator, a node process per
@@ -492,6 +507,19 @@ fn wait_no_shared_memory(run: &str, machines: &[&str], within: Duration) {
     }
 }
 
+/// A deployment of `text` to machine a (at `a_endpoint`) as the coordinator would send it,
+/// written by hand as a peer would.
+fn deploy_message(run: &str, a_endpoint: &str, text: &str) -> serde_json::Value {
+    let launch = serde_json::json!({
+        "run": run, "name": "three", "seed": 7, "overrides": [], "fast": true,
+        "placement": {"coordinator": "a"}, "router": [format!("tcp/{a_endpoint}")],
+    });
+    serde_json::json!({
+        "protocol": 2, "run": run, "sender": "coordinator",
+        "body": {"kind": "deploy", "launch": launch, "descriptor": text},
+    })
+}
+
 fn wait_for_log(log: &std::path::Path, needle: &str) -> String {
     let deadline = Instant::now() + Duration::from_secs(10);
     loop {
@@ -510,7 +538,7 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     let (dir, file) = descriptor_file(&text);
     let log = dir.path().join("a.log");
-    let _daemons = daemons_logging(&file, &log);
+    let _daemons = daemons_logging(&file, &log, &[]);
     // What the old daemon removed: `<root>/<run id><machine>` with the run id unchecked.
     let victim = dir.path().join("victim_a");
     std::fs::create_dir(&victim).unwrap();
@@ -521,25 +549,9 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     peer.wait_alive("dallebot-daemon/a/*", 1, Duration::from_secs(10))
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let launch = serde_json::json!({
-        "run": traversal, "name": "three", "seed": 7, "overrides": [], "fast": true,
-        "placement": {"coordinator": "a"}, "router": [format!("tcp/{}", eps[0])], "tls": null,
-    });
-    let deploy = |run: &str| {
-        serde_json::json!({
-            "protocol": 2, "run": run, "sender": "coordinator",
-            "body": {"kind": "deploy", "launch": launch, "descriptor": text},
-        })
-        .to_string()
-        .into_bytes()
-    };
+    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
     let std_run = "r00000000000000aa";
-    let mut launch_ok = launch.clone();
-    launch_ok["run"] = std_run.into();
-    let without_coordinator = serde_json::json!({
-        "protocol": 2, "run": std_run, "sender": "coordinator",
-        "body": {"kind": "deploy", "launch": launch_ok, "descriptor": text},
-    });
+    let without_coordinator = deploy_message(std_run, &eps[0], &text);
     let mut as_a_daemon = without_coordinator.clone();
     as_a_daemon["sender"] = "b".into();
     for (key, bytes) in [
@@ -729,4 +741,89 @@ fn a_daemon_on_the_network_without_authentication_is_refused() {
             "--insecure",
         ],
     );
+}
+
+#[test]
+fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_keys() {
+    use std::os::unix::fs::PermissionsExt;
+    let _one = one_at_a_time();
+    let eps = endpoints(5);
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms");
+    let (dir, file) = descriptor_file(&text);
+    let auth = dir.path().join("lab.auth");
+    std::fs::write(&auth, "coordinator:c-7f3a\ndaemon:d-91bc\nnode:n-22e0\n").unwrap();
+    std::fs::set_permissions(&auth, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let log = dir.path().join("a.log");
+    let _daemons = daemons_logging(&file, &log, &["--auth", path_str(&auth)]);
+    wait_for_log(&log, "listening on");
+    // No password, a wrong one, a user that is not a role: no session at all.
+    for user in [
+        None,
+        Some(("coordinator", "guess")),
+        Some(("root", "c-7f3a")),
+    ] {
+        assert!(peer_as(&eps[0], user).is_err(), "{user:?} connected");
+    }
+    // A daemon's password cannot command a daemon, nor can a node's; the coordinator's
+    // can (the deployment below is refused by the daemon itself: it has no coordinator).
+    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
+    for (user, password, run) in [
+        ("daemon", "d-91bc", "r00000000000000d1"),
+        ("node", "n-22e0", "r00000000000000d2"),
+        ("coordinator", "c-7f3a", "r00000000000000d3"),
+    ] {
+        let p = peer_as(&eps[0], Some((user, password))).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        p.put(&format!("dallebot-ctl/a/{run}"), deploy(run))
+            .unwrap();
+    }
+    let said = wait_for_log(&log, "r00000000000000d3");
+    assert!(
+        said.contains("run `r00000000000000d3`: no coordinator"),
+        "{said}"
+    );
+    assert!(!said.contains("d1") && !said.contains("d2"), "{said}");
+
+    // During a legitimate run, a holder of the daemon password forges a stop and an abort
+    // for every machine and a failed status: the run goes on to its end, whole.
+    let rec = dir.path().join("run.mcap");
+    let run = Command::new(exe())
+        .args(["run", path_str(&file), "--record", path_str(&rec)])
+        .args(["--auth", path_str(&auth)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let forger = peer_as(&eps[0], Some(("daemon", "d-91bc"))).unwrap();
+    let sniffer = forger.listen("dallebot/*/tick/n").unwrap();
+    let (key, _) = loop {
+        if let Some(sample) = sniffer.recv_timeout(Duration::from_secs(20)).unwrap() {
+            break sample;
+        }
+    };
+    let run_id = key.split('/').nth(1).unwrap().to_owned();
+    let command = |kind: &str| {
+        serde_json::json!({"protocol": 2, "run": run_id, "sender": "coordinator", "body": {"kind": kind}})
+            .to_string()
+            .into_bytes()
+    };
+    for m in ["a", "b", "c"] {
+        for kind in ["stop", "abort"] {
+            forger
+                .put(&format!("dallebot-ctl/{m}/{run_id}"), command(kind))
+                .unwrap();
+        }
+    }
+    let failed = serde_json::json!({"protocol": 2, "run": run_id, "sender": "b",
+        "body": {"kind": "failed", "error": "forged"}});
+    forger
+        .put(
+            &format!("dallebot-status/{run_id}/b"),
+            failed.to_string().into_bytes(),
+        )
+        .unwrap();
+    let out = run.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(&text));
 }

@@ -22,6 +22,7 @@ fn processes(df: &Dataflow) -> Result<dallebot::executor::RunReport, dallebot::e
             stop: None,
             machine: None,
             tls: None,
+            auth: None,
         },
         None,
     )

@@ -43,6 +43,26 @@ pub struct Tls {
     pub mutual: bool,
 }
 
+/// zenoh's user/password link authentication: the user and password this process proves
+/// when it connects, and for a listener the file of `user:password` lines it accepts.
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct Credentials {
+    pub user: String,
+    pub password: String,
+    pub dictionary: Option<PathBuf>,
+}
+
+impl std::fmt::Debug for Credentials {
+    // Never the password, not even in a debug print.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Credentials")
+            .field("user", &self.user)
+            .field("password", &"(hidden)")
+            .field("dictionary", &self.dictionary)
+            .finish()
+    }
+}
+
 /// How a process joins the network.
 #[derive(Clone, Debug, Default)]
 pub struct NetConfig {
@@ -53,6 +73,9 @@ pub struct NetConfig {
     pub tls: Option<Tls>,
     /// Give up connecting after this long (clients): an unreachable endpoint is an error.
     pub connect_timeout: Duration,
+    pub auth: Option<Credentials>,
+    /// zenoh `access_control` rules (JSON5) this session enforces on what its links carry.
+    pub access_control: Option<String>,
 }
 
 fn json_list(items: &[String]) -> String {
@@ -61,7 +84,11 @@ fn json_list(items: &[String]) -> String {
 }
 
 fn json_str(path: &std::path::Path) -> String {
-    format!("\"{}\"", path.display())
+    json_string(&path.display().to_string())
+}
+
+fn json_string(text: &str) -> String {
+    serde_json::to_string(text).expect("a string serialises")
 }
 
 impl NetConfig {
@@ -122,6 +149,24 @@ impl NetConfig {
             )?;
             set("transport/link/tls/enable_mtls", tls.mutual.to_string())?;
             set("transport/link/protocols", "[\"tls\"]".into())?;
+        }
+        if let Some(auth) = &self.auth {
+            set("transport/auth/usrpwd/user", json_string(&auth.user))?;
+            set(
+                "transport/auth/usrpwd/password",
+                json_string(&auth.password),
+            )
+            // The password is not said in the error either.
+            .map_err(|_| NetError::Zenoh {
+                what: "use the password".into(),
+                detail: "it is not a valid JSON string".into(),
+            })?;
+            if let Some(file) = &auth.dictionary {
+                set("transport/auth/usrpwd/dictionary_file", json_str(file))?;
+            }
+        }
+        if let Some(rules) = &self.access_control {
+            set("access_control", rules.clone())?;
         }
         Ok(c)
     }

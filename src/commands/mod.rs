@@ -52,7 +52,8 @@ pub fn stop_on_ctrl_c() -> Arc<AtomicBool> {
     stop
 }
 
-/// TLS for zenoh between machines (all three files, PEM).
+/// How the links between machines are secured: TLS (all three files, PEM), and zenoh's
+/// user/password authentication.
 #[derive(clap::Args)]
 pub struct TlsArgs {
     /// The certificate authority that signed every machine's certificate.
@@ -67,6 +68,10 @@ pub struct TlsArgs {
     /// Require certificates from both ends (mutual TLS).
     #[arg(long, requires = "tls_ca")]
     mtls: bool,
+    /// The lab's password file: one `role:password` line for each of coordinator, daemon
+    /// and node, readable by its owner only (mode 600); the same file on every machine.
+    #[arg(long, value_name = "FILE")]
+    auth: Option<PathBuf>,
 }
 
 impl TlsArgs {
@@ -77,5 +82,14 @@ impl TlsArgs {
             key: self.tls_key.clone()?,
             mutual: self.mtls,
         })
+    }
+
+    pub fn auth(
+        &self,
+    ) -> Result<Option<dallebot::process::AuthFile>, dallebot::executor::RunError> {
+        self.auth
+            .as_deref()
+            .map(dallebot::process::AuthFile::load)
+            .transpose()
     }
 }

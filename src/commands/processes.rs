@@ -68,6 +68,7 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         listen,
         connect,
         tls: tls.paths(),
+        auth: tls.auth()?,
         insecure,
         exe,
     };

@@ -63,6 +63,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             stop: Some(stop),
             machine: args.machine,
             tls: args.tls.paths(),
+            auth: args.tls.auth()?,
         };
         dallebot::run_maybe_recorded(&df, record, |tap| process::run(&df, options, tap))
     } else {

@@ -221,6 +221,7 @@ mod tests {
                 placement: Placement::default(),
                 router: vec![],
                 tls: None,
+                auth: None,
             }),
             descriptor: "nodes: []".into(),
         };

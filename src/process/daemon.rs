@@ -4,6 +4,7 @@
 //! coordinator, and a deployment as a whole like a descriptor. A run whose coordinator
 //! goes away (its liveliness token is gone) is stopped here, nodes and shared memory.
 
+use super::auth::{AuthFile, Role, access_control};
 use super::control::{
     Envelope, FromDaemon, ToDaemon, ToNode, coordinator_token, daemon_commands_key,
     daemon_status_key, daemon_token, send,
@@ -31,6 +32,7 @@ pub struct DaemonOptions {
     pub listen: Vec<String>,
     pub connect: Vec<String>,
     pub tls: Option<TlsPaths>,
+    pub auth: Option<AuthFile>,
     /// Serve without authentication on a network that is not loopback.
     pub insecure: bool,
     pub exe: PathBuf,
@@ -48,6 +50,9 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
         connect: options.connect.clone(),
         tls: options.tls.as_ref().map(TlsPaths::to_tls),
         connect_timeout: Duration::from_secs(3),
+        auth: options.auth.as_ref().map(|a| a.credentials(Role::Daemon)),
+        // With roles to tell apart, each may put only on its own keys.
+        access_control: options.auth.as_ref().map(|_| access_control()),
     })
     .map_err(setup_err)?;
     let commands = net
@@ -84,14 +89,14 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
 /// Returns the warning to repeat on every run of an insecure daemon.
 fn security_warning(o: &DaemonOptions) -> Result<Option<String>, RunError> {
     let exposed: Vec<&String> = o.listen.iter().filter(|e| !is_loopback(e)).collect();
-    let authenticated = o.tls.as_ref().is_some_and(|t| t.mutual);
+    let authenticated = o.tls.as_ref().is_some_and(|t| t.mutual) || o.auth.is_some();
     if exposed.is_empty() || authenticated {
         return Ok(None);
     }
     let listed: Vec<&str> = exposed.iter().map(|e| e.as_str()).collect();
     if !o.insecure {
         return Err(setup_err(format!(
-            "refusing to listen on {} without authentication: anyone who reaches it could run code on this machine; give every machine a certificate of the lab's CA (--tls-ca, --tls-cert, --tls-key, --mtls), or pass --insecure on a network you trust",
+            "refusing to listen on {} without authentication: anyone who reaches it could run code on this machine; give every machine the lab's password file (--auth FILE) or a certificate of the lab's CA (--tls-ca, --tls-cert, --tls-key, --mtls), or pass --insecure on a network you trust",
             listed.join(", ")
         )));
     }
@@ -162,6 +167,7 @@ impl Daemon<'_> {
         check_placement(&df, &launch, &machine)?;
         // This machine's own network settings, never the sender's, reach its nodes.
         launch.tls = self.options.tls.clone();
+        launch.auth = self.options.auth.as_ref().map(|a| a.path().to_owned());
         let (tx, rx) = crossbeam_channel::unbounded();
         {
             let mut runs = self.runs.lock().expect("runs");
@@ -295,6 +301,7 @@ mod tests {
                 mutual,
                 ..TlsPaths::default()
             }),
+            auth: None,
             insecure,
             exe: PathBuf::new(),
         }

@@ -4,7 +4,7 @@
 use super::{Placement, RunId, setup_err};
 use crate::dataflow::{Dataflow, Override};
 use crate::executor::RunError;
-use dallebot_shm::net::{NetConfig, Tls};
+use dallebot_shm::net::{Credentials, NetConfig, Tls};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,6 +22,9 @@ pub struct Launch {
     pub router: Vec<String>,
     #[serde(default)]
     pub tls: Option<TlsPaths>,
+    /// The `--auth` file of the machine the node runs on (set by its daemon).
+    #[serde(default)]
+    pub auth: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -43,13 +46,19 @@ impl TlsPaths {
     }
 }
 
-pub(super) fn client_config(endpoints: &[String], tls: Option<&TlsPaths>) -> NetConfig {
+pub(super) fn client_config(
+    endpoints: &[String],
+    tls: Option<&TlsPaths>,
+    auth: Option<Credentials>,
+) -> NetConfig {
     NetConfig {
         router: false,
         listen: vec![],
         connect: endpoints.to_vec(),
         tls: tls.map(TlsPaths::to_tls),
         connect_timeout: Duration::from_secs(3),
+        auth,
+        access_control: None,
     }
 }
 

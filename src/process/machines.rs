@@ -2,6 +2,7 @@
 //! this version, deploys the run to each, waits until all are ready, starts them and
 //! supervises them (a daemon that stops answering ends the run within two seconds).
 
+use super::auth::Role;
 use super::control::{
     Envelope, FromDaemon, ToDaemon, coordinator_token, daemon_commands_key, daemon_status_key, send,
 };
@@ -35,18 +36,17 @@ pub(super) fn coordinate_machines(
     } = c;
     let started = Instant::now();
     let here = place.coordinator.as_deref().expect("machines are declared");
-    let net = connect(df, here, options)?;
-    check_daemons(df, &net)?;
+    let machines = Machines::connect(df, run, here, options)?;
+    let net = machines.own();
     // Held for the whole run: the daemons stop the run's nodes once it is gone.
     let _token = net.announce(&coordinator_token(run)).map_err(setup_err)?;
-    let machines = Machines::follow(df, run, here, &net)?;
     let domain = Domain::open(&domain_id(run, Some(here)), "coordinator").map_err(setup_err)?;
     let ends = Ends {
         df,
         place,
         run,
         domain: &domain,
-        net: Some(&net),
+        net: Some(net),
     };
     let subs = subscribe_all(&ends, Some(here))?;
     machines.deploy(&launch)?;
@@ -65,30 +65,56 @@ pub(super) fn coordinate_machines(
     }
 }
 
-/// A zenoh client of the coordinator's machine's daemon.
-fn connect(df: &Dataflow, here: &str, options: &ProcessOptions) -> Result<Net, RunError> {
-    let endpoints = &df
-        .machines
-        .iter()
-        .find(|m| m.name == here)
-        .expect("the placement checked the machine")
-        .endpoints;
-    Net::open(&client_config(endpoints, options.tls.as_ref())).map_err(|e| {
-        setup_err(format!(
-            "{e}; is `dallebot daemon --machine {here}` running and listening on {}?",
-            endpoints.join(", ")
-        ))
-    })
+/// The coordinator's own zenoh session with one machine's daemon. Commands and statuses
+/// go only this way, never through another daemon, so that each daemon sees who commands
+/// it; the session with the coordinator's own machine also carries the run's streams.
+struct Link {
+    machine: String,
+    net: Net,
+    liveness: NetWatch,
+    statuses: NetInbox,
 }
 
-/// Every machine must have a daemon, of this very version.
-fn check_daemons(df: &Dataflow, net: &Net) -> Result<(), RunError> {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    for m in &df.machines {
+impl Link {
+    fn open(
+        m: &crate::dataflow::Machine,
+        run: &RunId,
+        options: &ProcessOptions,
+    ) -> Result<Link, RunError> {
+        let credentials = options
+            .auth
+            .as_ref()
+            .map(|a| a.credentials(Role::Coordinator));
+        let config = client_config(&m.endpoints, options.tls.as_ref(), credentials);
+        let net = Net::open(&config).map_err(|e| {
+            setup_err(format!(
+                "{e}; is `dallebot daemon --machine {}` running and listening on {}?",
+                m.name,
+                m.endpoints.join(", ")
+            ))
+        })?;
+        let liveness = net
+            .watch(&format!("dallebot-daemon/{}/*", m.name))
+            .map_err(setup_err)?;
+        let statuses = net
+            .listen(&daemon_status_key(run, &m.name))
+            .map_err(setup_err)?;
+        Ok(Link {
+            machine: m.name.clone(),
+            net,
+            liveness,
+            statuses,
+        })
+    }
+
+    /// The daemon must answer, in this very version.
+    fn check_daemon(&self, deadline: Instant) -> Result<(), RunError> {
+        let m = &self.machine;
         loop {
-            let alive = net
+            let alive = self
+                .net
                 .alive(
-                    &format!("dallebot-daemon/{}/*", m.name),
+                    &format!("dallebot-daemon/{m}/*"),
                     Duration::from_millis(500),
                 )
                 .map_err(setup_err)?;
@@ -96,23 +122,18 @@ fn check_daemons(df: &Dataflow, net: &Net) -> Result<(), RunError> {
                 let version = key.rsplit('/').next().unwrap_or("");
                 if version != VERSION {
                     return Err(setup_err(format!(
-                        "the daemon on machine `{}` is dallebot {version}, this is {VERSION}: install the same version on every machine",
-                        m.name
+                        "the daemon on machine `{m}` is dallebot {version}, this is {VERSION}: install the same version on every machine"
                     )));
                 }
-                break;
+                return Ok(());
             }
             if Instant::now() > deadline {
                 return Err(setup_err(format!(
-                    "no daemon answers for machine `{}` ({}): start `dallebot daemon --machine {} --descriptor FILE` there",
-                    m.name,
-                    m.endpoints.join(", "),
-                    m.name
+                    "no daemon answers for machine `{m}`: start `dallebot daemon --machine {m} --descriptor FILE` there"
                 )));
             }
         }
     }
-    Ok(())
 }
 
 /// The daemons of one run, as the coordinator follows them.
@@ -121,35 +142,49 @@ struct Machines<'a> {
     run: &'a RunId,
     /// The coordinator's own machine, whose daemon is its router.
     here: &'a str,
-    net: &'a Net,
-    liveness: NetWatch,
-    statuses: NetInbox,
+    /// One per machine, in the descriptor's order.
+    links: Vec<Link>,
 }
 
 impl<'a> Machines<'a> {
-    fn follow(
+    /// Opens a session with every machine's daemon and checks that each answers.
+    fn connect(
         df: &'a Dataflow,
         run: &'a RunId,
         here: &'a str,
-        net: &'a Net,
+        options: &ProcessOptions,
     ) -> Result<Machines<'a>, RunError> {
-        let liveness = net.watch("dallebot-daemon/**").map_err(setup_err)?;
-        let statuses = net
-            .listen(&daemon_status_key(run, "*"))
-            .map_err(setup_err)?;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        let mut links = Vec::new();
+        for m in &df.machines {
+            let link = Link::open(m, run, options)?;
+            link.check_daemon(deadline)?;
+            links.push(link);
+        }
         Ok(Machines {
             df,
             run,
             here,
-            net,
-            liveness,
-            statuses,
+            links,
         })
+    }
+
+    /// The session with the coordinator's own machine's daemon.
+    fn own(&self) -> &Net {
+        &self.link(self.here).net
+    }
+
+    fn link(&self, machine: &str) -> &Link {
+        self.links
+            .iter()
+            .find(|l| l.machine == machine)
+            .expect("a link per machine")
     }
 
     fn tell(&self, machine: &str, what: ToDaemon) -> Result<(), RunError> {
         let message = Envelope::new(self.run, "coordinator", what);
-        send(self.net, &daemon_commands_key(machine, self.run), &message)
+        let key = daemon_commands_key(machine, self.run);
+        send(&self.link(machine).net, &key, &message)
     }
 
     /// Tells every machine, as far as it can be reached (for aborts: nothing to do more).
@@ -173,42 +208,33 @@ impl<'a> Machines<'a> {
         Ok(())
     }
 
-    /// A machine of the run that went away is an error, and so is the loss of this
-    /// machine's own daemon (the coordinator's router); otherwise the next status within
-    /// one poll. A status that is not a daemon's of this run is refused and said.
+    /// A machine whose daemon went away (its token, or the session with it) is an error;
+    /// otherwise the next status within about one poll. A status that is not this run's
+    /// daemon's is refused and said.
     fn watch(&self, phase: &str) -> Result<Option<(String, FromDaemon)>, RunError> {
-        while let Some(key) = self.liveness.gone() {
-            let m = key.split('/').nth(1).unwrap_or("?");
-            if self.df.machines.iter().any(|x| x.name == m) {
-                return Err(setup_err(format!(
-                    "machine `{m}` stopped answering ({phase})"
-                )));
+        for link in &self.links {
+            let m = &link.machine;
+            if link.liveness.gone().is_some() || link.net.routers() == 0 {
+                return Err(setup_err(if m == self.here {
+                    format!("lost the link to this machine's daemon (machine `{m}`) ({phase})")
+                } else {
+                    format!("machine `{m}` stopped answering ({phase})")
+                }));
             }
         }
-        if self.net.routers() == 0 {
-            return Err(setup_err(format!(
-                "lost the link to this machine's daemon (machine `{}`) ({phase})",
-                self.here
-            )));
-        }
-        let Ok(Some((key, bytes))) = self.statuses.recv_timeout(POLL) else {
-            return Ok(None);
-        };
-        let machine = key.rsplit('/').next().unwrap_or("");
-        let known = self.df.machines.iter().any(|m| m.name == machine);
-        let status =
-            Envelope::<FromDaemon>::from_bytes(&bytes).and_then(|s| s.expect(self.run, machine));
-        match status {
-            Ok(s) if known => Ok(Some((machine.to_owned(), s.body))),
-            Ok(_) => {
-                eprintln!("coordinator: refused a status on `{key}`: not a machine of this run");
-                Ok(None)
-            }
-            Err(e) => {
-                eprintln!("coordinator: refused a status on `{key}`: {e}");
-                Ok(None)
+        let wait = POLL / self.links.len().max(1) as u32;
+        for link in &self.links {
+            let Ok(Some((key, bytes))) = link.statuses.recv_timeout(wait) else {
+                continue;
+            };
+            let status = Envelope::<FromDaemon>::from_bytes(&bytes)
+                .and_then(|s| s.expect(self.run, &link.machine));
+            match status {
+                Ok(s) => return Ok(Some((link.machine.clone(), s.body))),
+                Err(e) => eprintln!("coordinator: refused a status on `{key}`: {e}"),
             }
         }
+        Ok(None)
     }
 
     fn await_ready(&self) -> Result<(), RunError> {

@@ -16,6 +16,7 @@
 //! with several it deploys to each machine's `dallebot daemon` over zenoh and watches their
 //! liveliness: a machine that stops answering is reported within two seconds.
 
+mod auth;
 pub mod control;
 mod daemon;
 mod ends;
@@ -28,6 +29,7 @@ mod node;
 pub mod placement;
 mod run_id;
 
+pub use auth::AuthFile;
 pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};
 pub use launcher::{Launcher, sweep_dead};
@@ -62,6 +64,8 @@ pub struct ProcessOptions {
     /// The machine this run is started on (multi-machine descriptors).
     pub machine: Option<String>,
     pub tls: Option<TlsPaths>,
+    /// zenoh user/password authentication (`--auth FILE`).
+    pub auth: Option<AuthFile>,
 }
 
 impl ProcessOptions {
@@ -118,6 +122,7 @@ impl Coordination<'_> {
             placement: self.place.clone(),
             router: vec![],
             tls: self.options.tls.clone(),
+            auth: None,
         }
     }
 }

@@ -1,6 +1,7 @@
 //! `dallebot node-process`: one node of a run in a process of its own, its ports in shared
 //! memory or on zenoh, told by its launcher when to start and stop.
 
+use super::auth::{AuthFile, Role};
 use super::control::{Envelope, FromNode, ToNode};
 use super::ends::{Ends, RemoteSubscribers, incoming, outgoing, to_event};
 use super::launch::client_config;
@@ -67,7 +68,11 @@ pub fn node_main(
     let here = launch.placement.machine(df, index);
     let domain = Domain::open(&domain_id(&launch.run, here), node_id).map_err(setup_err)?;
     let net = if needs_net(df, launch, index) {
-        let config = client_config(&launch.router, launch.tls.as_ref());
+        let credentials = match &launch.auth {
+            Some(path) => Some(AuthFile::load(path)?.credentials(Role::Node)),
+            None => None,
+        };
+        let config = client_config(&launch.router, launch.tls.as_ref(), credentials);
         Some(Net::open(&config).map_err(setup_err)?)
     } else {
         None
