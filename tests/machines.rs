@@ -54,18 +54,7 @@ impl Drop for Daemons {
 
 /// A daemon on loopback for each of machines a, b and c of `file`.
 fn loopback_daemons(file: &std::path::Path) -> Daemons {
-    Daemons(
-        ["a", "b", "c"]
-            .iter()
-            .map(|m| {
-                Command::new(exe())
-                    .args(["daemon", "--machine", m, "--descriptor", path_str(file)])
-                    .stderr(Stdio::null())
-                    .spawn()
-                    .unwrap()
-            })
-            .collect(),
-    )
+    daemons(file, None, &[])
 }
 
 /// `text` as `three.yaml` in a temporary folder of its own.
@@ -99,8 +88,7 @@ fn in_process_digest(text: &str) -> String {
 
 #[test]
 fn three_machines_on_loopback_give_the_in_process_digest() {
-    let base = 20000 + (std::process::id() % 20000) as u16;
-    let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     let (_dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
@@ -109,8 +97,7 @@ fn three_machines_on_loopback_give_the_in_process_digest() {
 
 #[test]
 fn a_missing_daemon_is_named() {
-    let base = 40000 + (std::process::id() % 20000) as u16;
-    let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 3, "10ms");
     let (_dir, file) = descriptor_file(&text);
     // Only machine a has a daemon.
@@ -141,8 +128,7 @@ fn a_missing_daemon_is_named() {
 
 #[test]
 fn ctrl_c_stops_every_node_on_every_machine_and_cleans_shared_memory() {
-    let base = 30000 + (std::process::id() % 10000) as u16;
-    let eps: Vec<String> = (0..3).map(|k| format!("127.0.0.1:{}", base + k)).collect();
+    let eps = endpoints();
     // Paced: 200 ticks of 50 ms would run for ten seconds.
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
     let (_dir, file) = descriptor_file(&text);
@@ -387,22 +373,29 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 }
 
 /// Three loopback endpoints for test `k` of this group.
-fn endpoints(k: u16) -> Vec<String> {
-    let base = 50000 + (std::process::id() % 1400) as u16 * 10 + 3 * k;
-    (0..3).map(|i| format!("127.0.0.1:{}", base + i)).collect()
+fn endpoints() -> Vec<String> {
+    free_ports(3)
+        .into_iter()
+        .map(|port| format!("127.0.0.1:{port}"))
+        .collect()
 }
 
 /// Daemons for a, b and c of `file` with `extra` arguments, machine a's stderr kept in
 /// `a_log`.
 fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path, extra: &[&str]) -> Daemons {
-    Daemons(
+    daemons(file, Some(a_log), extra)
+}
+
+/// Daemons for a, b and c of `file`, once each listens: a coordinator started on a loaded
+/// machine before a daemon listens would rightly give up on it after its connect timeout.
+fn daemons(file: &std::path::Path, a_log: Option<&std::path::Path>, extra: &[&str]) -> Daemons {
+    let daemons = Daemons(
         ["a", "b", "c"]
             .iter()
             .map(|m| {
-                let err = if *m == "a" {
-                    Stdio::from(std::fs::File::create(a_log).unwrap())
-                } else {
-                    Stdio::null()
+                let err = match a_log {
+                    Some(log) if *m == "a" => Stdio::from(std::fs::File::create(log).unwrap()),
+                    _ => Stdio::null(),
                 };
                 Command::new(exe())
                     .args(["daemon", "--machine", m, "--descriptor", path_str(file)])
@@ -412,7 +405,20 @@ fn daemons_logging(file: &std::path::Path, a_log: &std::path::Path, extra: &[&st
                     .unwrap()
             })
             .collect(),
-    )
+    );
+    let text = std::fs::read_to_string(file).unwrap();
+    for part in text.split("tcp/127.0.0.1:").skip(1) {
+        let port: String = part.chars().take_while(char::is_ascii_digit).collect();
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while std::net::TcpStream::connect(("127.0.0.1", port.parse::<u16>().unwrap())).is_err() {
+            assert!(
+                Instant::now() < deadline,
+                "no daemon listens on port {port}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    daemons
 }
 
 /// A zenoh client of machine a's daemon without credentials, as any peer on the LAN.
@@ -534,7 +540,7 @@ fn wait_for_log(log: &std::path::Path, needle: &str) -> String {
 #[test]
 fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     let _one = one_at_a_time();
-    let eps = endpoints(0);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     let (dir, file) = descriptor_file(&text);
     let log = dir.path().join("a.log");
@@ -596,7 +602,7 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
 #[test]
 fn injected_and_replayed_stream_data_fail_the_run_naming_the_stream() {
     let _one = one_at_a_time();
-    let eps = endpoints(1);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "20ms");
     let (_dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
@@ -637,7 +643,7 @@ fn injected_and_replayed_stream_data_fail_the_run_naming_the_stream() {
 #[test]
 fn two_runs_of_one_descriptor_at_once_each_give_the_digest_of_one() {
     let _one = one_at_a_time();
-    let eps = endpoints(2);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms");
     let (dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
@@ -669,7 +675,7 @@ fn two_runs_of_one_descriptor_at_once_each_give_the_digest_of_one() {
 #[test]
 fn a_killed_coordinator_leaves_no_node_and_no_shared_memory() {
     let _one = one_at_a_time();
-    let eps = endpoints(3);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
     let (_dir, file) = descriptor_file(&text);
     let daemons = loopback_daemons(&file);
@@ -687,7 +693,7 @@ fn a_killed_coordinator_leaves_no_node_and_no_shared_memory() {
 #[test]
 fn the_coordinators_own_daemon_killed_is_reported_and_the_next_run_is_right() {
     let _one = one_at_a_time();
-    let eps = endpoints(4);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 200, "50ms");
     let (_dir, file) = descriptor_file(&text);
     let mut daemons = loopback_daemons(&file);
@@ -747,7 +753,7 @@ fn a_daemon_on_the_network_without_authentication_is_refused() {
 fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_keys() {
     use std::os::unix::fs::PermissionsExt;
     let _one = one_at_a_time();
-    let eps = endpoints(5);
+    let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms");
     let (dir, file) = descriptor_file(&text);
     let auth = dir.path().join("lab.auth");

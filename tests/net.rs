@@ -8,10 +8,6 @@ use dallebot::shm::wire::WireEvent;
 use dallebot::shm::{Envelope, Time, encode};
 use std::time::Duration;
 
-fn port(offset: u32) -> u32 {
-    30000 + (std::process::id() % 5000) * 4 + offset
-}
-
 /// A CA and one certificate for 127.0.0.1 signed by it, as PEM files in `dir`.
 fn certificates(dir: &std::path::Path) -> Tls {
     use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
@@ -45,7 +41,7 @@ fn certificates(dir: &std::path::Path) -> Tls {
 fn streams_cross_mutual_tls_with_generated_certificates() {
     let dir = tempfile::tempdir().unwrap();
     let tls = certificates(dir.path());
-    let ep = format!("tls/127.0.0.1:{}", port(0));
+    let ep = format!("tls/127.0.0.1:{}", free_ports(1)[0]);
     let router = Net::open(&NetConfig {
         router: true,
         listen: vec![ep.clone()],
@@ -91,7 +87,7 @@ fn streams_cross_mutual_tls_with_generated_certificates() {
 
 #[test]
 fn a_daemon_of_another_version_is_refused_by_name() {
-    let ep = format!("127.0.0.1:{}", port(1));
+    let ep = format!("127.0.0.1:{}", free_ports(1)[0]);
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("two.yaml");
     std::fs::write(

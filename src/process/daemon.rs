@@ -279,11 +279,12 @@ fn follow_coordinator(net: &Net, run: &RunId) -> Result<NetWatch, RunError> {
     Ok(watch)
 }
 
+/// What a daemon reports when the run's coordinator token is gone.
+pub(super) const COORDINATOR_GONE: &str = "the coordinator went away (its process, machine or the link to it): this run's nodes are stopped";
+
 fn coordinator_there(watch: &NetWatch) -> Result<(), RunError> {
     match watch.gone() {
-        Some(_) => Err(setup_err(
-            "the coordinator went away (its process, machine or the link to it): this run's nodes are stopped",
-        )),
+        Some(_) => Err(setup_err(COORDINATOR_GONE)),
         None => Ok(()),
     }
 }

@@ -9,7 +9,7 @@ use crate::executor::{Message, RunError, RunReport, Tap};
 use dallebot_shm::wire::WireEvent;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// What the coordinator saw of one stream.
 type StreamResult = Result<(StreamDigest, Vec<Message>), String>;
@@ -20,8 +20,13 @@ pub(super) struct Listeners {
     handles: Vec<std::thread::JoinHandle<StreamResult>>,
 }
 
+/// Once every node has ended well, how long the coordinator waits for the ends of the
+/// streams it has not seen end yet: they are on their way, or lost on the network.
+const END_GRACE: Duration = Duration::from_secs(5);
+
 impl Listeners {
     pub(super) fn start(
+        df: &Dataflow,
         subs: Vec<Incoming>,
         tap: Option<Box<dyn Tap>>,
         collect: bool,
@@ -30,17 +35,21 @@ impl Listeners {
         let tap = Arc::new(Mutex::new(tap));
         let handles = subs
             .into_iter()
+            .zip(df.streams())
             .enumerate()
-            .map(|(index, sub)| {
+            .map(|(index, (sub, s))| {
                 let abort = abort.clone();
                 let tap = tap.clone();
+                let name = df.stream_name(s);
                 std::thread::spawn(move || {
                     let mut digest = StreamDigest::default();
                     let mut messages = Vec::new();
+                    let mut seen = 0u64;
                     loop {
                         match sub.recv_timeout(POLL).map_err(|e| e.to_string())? {
                             Some(WireEvent::Message(e)) => {
                                 let m = Arc::new(e);
+                                seen += 1;
                                 digest.update(&m);
                                 if let Some(t) = tap.lock().expect("tap").as_mut() {
                                     t.message(index, &m);
@@ -51,7 +60,12 @@ impl Listeners {
                             }
                             Some(WireEvent::End) => return Ok((digest, messages)),
                             Some(WireEvent::Watermark(_)) => {}
-                            None if abort.load(Ordering::Relaxed) => return Ok((digest, messages)),
+                            None if abort.load(Ordering::Relaxed) => {
+                                return Err(format!(
+                                    "stream `{name}`: its end never reached the coordinator \
+                                     ({seen} messages did), though its node ended well"
+                                ));
+                            }
                             None => {}
                         }
                     }
@@ -61,12 +75,19 @@ impl Listeners {
         Listeners { abort, handles }
     }
 
+    /// The run's report once every stream has ended, or the first stream whose end did not
+    /// arrive within [`END_GRACE`].
     pub(super) fn finish(
         self,
         df: &Dataflow,
         started: Instant,
         drops: Vec<(String, u64)>,
     ) -> Result<RunReport, RunError> {
+        let deadline = Instant::now() + END_GRACE;
+        while Instant::now() < deadline && !self.handles.iter().all(|h| h.is_finished()) {
+            std::thread::sleep(POLL);
+        }
+        self.abort.store(true, Ordering::Relaxed);
         let mut seen = Vec::new();
         for h in self.handles {
             seen.push(

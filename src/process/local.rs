@@ -29,7 +29,7 @@ pub(super) fn coordinate_local(
     let subs = subscribe_all(&ends, here)?;
     launcher.wait_ready()?;
     connect_all(&subs)?;
-    let listeners = Listeners::start(subs, tap, c.options.collect);
+    let listeners = Listeners::start(c.df, subs, tap, c.options.collect);
     launcher.tell_all(ToNode::Start);
     match supervise(&mut launcher, c.options) {
         Ok(()) => listeners.finish(c.df, started, launcher.drops().to_vec()),

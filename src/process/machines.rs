@@ -6,6 +6,7 @@ use super::auth::Role;
 use super::control::{
     Envelope, FromDaemon, ToDaemon, coordinator_token, daemon_commands_key, daemon_status_key, send,
 };
+use super::daemon::COORDINATOR_GONE;
 use super::ends::Ends;
 use super::launch::client_config;
 use super::listen::{Listeners, connect_all, subscribe_all};
@@ -54,7 +55,7 @@ pub(super) fn coordinate_machines(
         machines.tell_all(ToDaemon::Abort);
         return Err(e);
     }
-    let listeners = Listeners::start(subs, tap, options.collect);
+    let listeners = Listeners::start(df, subs, tap, options.collect);
     match machines.supervise(options) {
         Ok(drops) => listeners.finish(df, started, drops),
         Err(e) => {
@@ -215,11 +216,11 @@ impl<'a> Machines<'a> {
         for link in &self.links {
             let m = &link.machine;
             if link.liveness.gone().is_some() || link.net.routers() == 0 {
-                return Err(setup_err(if m == self.here {
-                    format!("lost the link to this machine's daemon (machine `{m}`) ({phase})")
+                return Err(if *m == self.here {
+                    self.own_lost(phase)
                 } else {
-                    format!("machine `{m}` stopped answering ({phase})")
-                }));
+                    setup_err(format!("machine `{m}` stopped answering ({phase})"))
+                });
             }
         }
         let wait = POLL / self.links.len().max(1) as u32;
@@ -237,6 +238,27 @@ impl<'a> Machines<'a> {
         Ok(None)
     }
 
+    fn own_lost(&self, phase: &str) -> RunError {
+        setup_err(format!(
+            "lost the link to this machine's daemon (machine `{}`) ({phase})",
+            self.here
+        ))
+    }
+
+    /// Machine `m`'s failure. A daemon that lost sight of this coordinator most likely lost
+    /// it with the coordinator's own daemon, which announces it: the session with that
+    /// daemon tells within its lease, and then that is the cause to name.
+    fn failed(&self, m: &str, error: &str, phase: &str) -> RunError {
+        let deadline = Instant::now() + Duration::from_millis(1500);
+        while error == COORDINATOR_GONE && Instant::now() < deadline {
+            if self.own().routers() == 0 {
+                return self.own_lost(phase);
+            }
+            std::thread::sleep(POLL);
+        }
+        setup_err(format!("machine `{m}`: {error}"))
+    }
+
     fn await_ready(&self) -> Result<(), RunError> {
         let mut ready = BTreeSet::new();
         let deadline = Instant::now() + READY_TIMEOUT;
@@ -246,7 +268,7 @@ impl<'a> Machines<'a> {
                     ready.insert(m);
                 }
                 Some((m, FromDaemon::Failed { error })) => {
-                    return Err(setup_err(format!("machine `{m}`: {error}")));
+                    return Err(self.failed(&m, &error, "while starting"));
                 }
                 _ => {}
             }
@@ -295,7 +317,7 @@ impl<'a> Machines<'a> {
                     finished.insert(m);
                 }
                 Some((m, FromDaemon::Failed { error })) => {
-                    return Err(setup_err(format!("machine `{m}`: {error}")));
+                    return Err(self.failed(&m, &error, "during the run"));
                 }
                 _ => {}
             }

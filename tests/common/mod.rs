@@ -92,3 +92,22 @@ pub fn run_of(node_pid: u32) -> String {
         .0
         .to_owned()
 }
+
+/// `n` loopback ports nobody listens on, each handed out once per test process. They lie
+/// below the kernel's ephemeral range (32768 on), where an outgoing connection could take
+/// a port between choosing it and a daemon binding it; each process starts at a block of
+/// its own so that test binaries running at once rarely meet.
+#[allow(dead_code)]
+pub fn free_ports(n: usize) -> Vec<u16> {
+    use std::sync::atomic::{AtomicU16, Ordering};
+    static NEXT: AtomicU16 = AtomicU16::new(0);
+    let base = 20000 + (std::process::id() % 300) as u16 * 40;
+    let mut ports = Vec::new();
+    while ports.len() < n {
+        let port = base + NEXT.fetch_add(1, Ordering::Relaxed) % 12000;
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            ports.push(port);
+        }
+    }
+    ports
+}
