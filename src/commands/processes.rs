@@ -38,6 +38,7 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         tls,
         insecure,
     } = args;
+    let mut mesh = 0;
     if let Some(file) = descriptor {
         let df = load(&file, &[])?;
         let Some(me) = df.machines.iter().find(|m| m.name == machine) else {
@@ -56,6 +57,7 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         for m in df.machines.iter().take_while(|m| m.name != machine) {
             connect.extend(m.endpoints.iter().cloned());
         }
+        mesh = df.machines.len() - 1;
     }
     if listen.is_empty() {
         anyhow::bail!(
@@ -67,6 +69,7 @@ pub fn daemon(args: DaemonArgs) -> Result<()> {
         machine,
         listen,
         connect,
+        mesh,
         tls: tls.paths(),
         auth: tls.auth()?,
         insecure,

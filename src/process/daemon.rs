@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The runs this daemon serves, each with the channel to its thread.
 type Runs = Arc<Mutex<BTreeMap<RunId, Sender<ToDaemon>>>>;
@@ -31,6 +31,9 @@ pub struct DaemonOptions {
     pub machine: String,
     pub listen: Vec<String>,
     pub connect: Vec<String>,
+    /// How many other daemons this one links with directly once they all run (the
+    /// descriptor's other machines); 0 when the daemon cannot know (`--connect` by hand).
+    pub mesh: usize,
     pub tls: Option<TlsPaths>,
     pub auth: Option<AuthFile>,
     /// Serve without authentication on a network that is not loopback.
@@ -181,9 +184,10 @@ impl Daemon<'_> {
         }
         let net = self.net.clone();
         let exe = self.options.exe.clone();
+        let mesh = self.options.mesh;
         let runs = self.runs.clone();
         std::thread::spawn(move || {
-            let result = run_here(&net, &machine, &exe, &launch, &df, &rx);
+            let result = run_here(&net, &machine, mesh, &exe, &launch, &df, &rx);
             let _ = Domain::remove(&domain_id(&run, Some(&machine)));
             let status = match result {
                 Ok(drops) => FromDaemon::Finished { drops },
@@ -228,6 +232,7 @@ fn check_placement(df: &Dataflow, launch: &Launch, machine: &str) -> Result<(), 
 fn run_here(
     net: &Net,
     machine: &str,
+    mesh: usize,
     exe: &std::path::Path,
     launch: &Launch,
     df: &Dataflow,
@@ -235,6 +240,7 @@ fn run_here(
 ) -> Result<Vec<(String, u64)>, RunError> {
     let run = &launch.run;
     let coordinator = follow_coordinator(net, run)?;
+    await_mesh(net, df, mesh)?;
     let aborted = || setup_err("aborted by the coordinator");
     let mine: Vec<usize> = (0..df.nodes.len())
         .filter(|&n| launch.placement.machine(df, n) == Some(machine))
@@ -282,6 +288,41 @@ fn follow_coordinator(net: &Net, run: &RunId) -> Result<NetWatch, RunError> {
 /// What a daemon reports when the run's coordinator token is gone.
 pub(super) const COORDINATOR_GONE: &str = "the coordinator went away (its process, machine or the link to it): this run's nodes are stopped";
 
+/// How long a deployed run waits for this daemon's links with the run's other machines.
+const MESH_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Waits until this daemon sees every machine of the run and has its `mesh` direct links:
+/// a link that forms while a run's data flows changes the routes under it, and a stream
+/// can lose messages then (daemons started together, or one restarted, link up over a
+/// second or so).
+fn await_mesh(net: &Net, df: &Dataflow, mesh: usize) -> Result<(), RunError> {
+    let deadline = Instant::now() + MESH_TIMEOUT;
+    loop {
+        let seen = net.alive("dallebot-daemon/**", POLL).map_err(setup_err)?;
+        let missing: Vec<&str> = df
+            .machines
+            .iter()
+            .map(|m| m.name.as_str())
+            .filter(|m| !seen.iter().any(|k| k.split('/').nth(1) == Some(m)))
+            .collect();
+        let links = net.routers();
+        if missing.is_empty() && links >= mesh {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            let unseen = if missing.is_empty() {
+                String::new()
+            } else {
+                format!(" and does not see machines {}", missing.join(", "))
+            };
+            return Err(setup_err(format!(
+                "after {MESH_TIMEOUT:?} this daemon links with {links} of the {mesh} other daemons{unseen}: are they all running and reachable from here?"
+            )));
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
 fn coordinator_there(watch: &NetWatch) -> Result<(), RunError> {
     match watch.gone() {
         Some(_) => Err(setup_err(COORDINATOR_GONE)),
@@ -295,6 +336,7 @@ mod tests {
 
     fn options(listen: &[&str], tls: Option<bool>, insecure: bool) -> DaemonOptions {
         DaemonOptions {
+            mesh: 0,
             machine: "m1".into(),
             listen: listen.iter().map(|s| s.to_string()).collect(),
             connect: vec![],
