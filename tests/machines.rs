@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use dallebot::dataflow::Dataflow;
 use dallebot::executor::{self, RunOptions};
+use std::os::unix::fs::PermissionsExt;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -93,6 +94,54 @@ fn three_machines_on_loopback_give_the_in_process_digest() {
     let (_dir, file) = descriptor_file(&text);
     let _daemons = loopback_daemons(&file);
     assert_run_gives_the_in_process_digest(&file, &text);
+}
+
+#[test]
+fn three_machines_over_quic_with_mutual_tls_give_the_in_process_digest() {
+    let _one = one_at_a_time();
+    let eps = endpoints();
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms")
+        .replace("[tcp/", "[quic/");
+    let (dir, file) = descriptor_file(&text);
+    let tls = certificates(dir.path(), true);
+    let flags = [
+        "--tls-ca",
+        path_str(&tls.root_ca),
+        "--tls-cert",
+        path_str(&tls.certificate),
+        "--tls-key",
+        path_str(&tls.private_key),
+        "--mtls",
+    ];
+    let _daemons = daemons(&file, None, &flags);
+    let stranger_dir = dir.path().join("stranger");
+    std::fs::create_dir(&stranger_dir).unwrap();
+    let stranger = certificates(&stranger_dir, true);
+    // Each daemon answers a client with the lab's certificate, and only such a client.
+    for ep in &eps {
+        let client = |tls: Option<dallebot::shm::net::Tls>| {
+            dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
+                connect: vec![format!("quic/{ep}")],
+                tls,
+                connect_timeout: Duration::from_secs(1),
+                ..Default::default()
+            })
+        };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while client(Some(tls.clone())).is_err() {
+            assert!(Instant::now() < deadline, "no daemon answers on quic/{ep}");
+        }
+        assert!(
+            client(Some(stranger.clone())).is_err(),
+            "a certificate of another CA got in"
+        );
+    }
+    let rec = dir.path().join("quic.mcap");
+    let mut args = vec!["run", path_str(&file), "--fast", "--record", path_str(&rec)];
+    args.extend(flags);
+    let o = dallebot(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(&text));
 }
 
 #[test]
@@ -513,12 +562,12 @@ fn wait_no_shared_memory(run: &str, machines: &[&str], within: Duration) {
     }
 }
 
-/// A deployment of `text` to machine a (at `a_endpoint`) as the coordinator would send it,
+/// A deployment of `text` to machine a (reached at `a_router`) as the coordinator would send it,
 /// written by hand as a peer would.
-fn deploy_message(run: &str, a_endpoint: &str, text: &str) -> serde_json::Value {
+fn deploy_message(run: &str, a_router: &str, text: &str) -> serde_json::Value {
     let launch = serde_json::json!({
         "run": run, "name": "three", "seed": 7, "overrides": [], "fast": true,
-        "placement": {"coordinator": "a"}, "router": [format!("tcp/{a_endpoint}")],
+        "placement": {"coordinator": "a"}, "router": [a_router],
     });
     serde_json::json!({
         "protocol": 2, "run": run, "sender": "coordinator",
@@ -555,9 +604,13 @@ fn commands_that_do_not_validate_are_refused_and_touch_nothing() {
     peer.wait_alive("dallebot-daemon/a/*", 1, Duration::from_secs(10))
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
+    let deploy = |run: &str| {
+        deploy_message(run, &format!("tcp/{}", eps[0]), &text)
+            .to_string()
+            .into_bytes()
+    };
     let std_run = "r00000000000000aa";
-    let without_coordinator = deploy_message(std_run, &eps[0], &text);
+    let without_coordinator = deploy_message(std_run, &format!("tcp/{}", eps[0]), &text);
     let mut as_a_daemon = without_coordinator.clone();
     as_a_daemon["sender"] = "b".into();
     for (key, bytes) in [
@@ -751,7 +804,6 @@ fn a_daemon_on_the_network_without_authentication_is_refused() {
 
 #[test]
 fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_keys() {
-    use std::os::unix::fs::PermissionsExt;
     let _one = one_at_a_time();
     let eps = endpoints();
     let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms");
@@ -760,7 +812,8 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
     std::fs::write(&auth, "coordinator:c-7f3a\ndaemon:d-91bc\nnode:n-22e0\n").unwrap();
     std::fs::set_permissions(&auth, std::fs::Permissions::from_mode(0o600)).unwrap();
     let log = dir.path().join("a.log");
-    let _daemons = daemons_logging(&file, &log, &["--auth", path_str(&auth)]);
+    let flags = ["--auth", path_str(&auth)];
+    let _daemons = daemons_logging(&file, &log, &flags);
     wait_for_log(&log, "listening on");
     // No password, a wrong one, a user that is not a role: no session at all.
     for user in [
@@ -770,37 +823,97 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
     ] {
         assert!(peer_as(&eps[0], user).is_err(), "{user:?} connected");
     }
-    // A daemon's password cannot command a daemon, nor can a node's; the coordinator's
-    // can (the deployment below is refused by the daemon itself: it has no coordinator).
-    let deploy = |run: &str| deploy_message(run, &eps[0], &text).to_string().into_bytes();
-    for (user, password, run) in [
-        ("daemon", "d-91bc", "r00000000000000d1"),
-        ("node", "n-22e0", "r00000000000000d2"),
-        ("coordinator", "c-7f3a", "r00000000000000d3"),
+    let password = |role: &str| match role {
+        "coordinator" => "c-7f3a",
+        "daemon" => "d-91bc",
+        _ => "n-22e0",
+    };
+    let as_role = |role: &str| peer_as(&eps[0], Some((role, password(role)))).unwrap();
+    let router = format!("tcp/{}", eps[0]);
+    roles_keep_to_their_keys(&text, &router, &file, &log, &flags, &as_role);
+}
+
+#[test]
+fn with_role_certificates_strangers_cannot_connect_and_roles_keep_to_their_keys() {
+    let _one = one_at_a_time();
+    let eps = endpoints();
+    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms")
+        .replace("[tcp/", "[quic/");
+    let (dir, file) = descriptor_file(&text);
+    let lab = dir.path().join("lab");
+    let stranger = dir.path().join("stranger");
+    for d in [&lab, &stranger] {
+        std::fs::create_dir(d).unwrap();
+    }
+    role_certificates(&lab);
+    let log = dir.path().join("a.log");
+    let flags = ["--tls-dir", path_str(&lab)];
+    let _daemons = daemons_logging(&file, &log, &flags);
+    wait_for_log(&log, "listening on");
+    let client = |tls: Option<dallebot::shm::net::Tls>| {
+        dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
+            connect: vec![format!("quic/{}", eps[0])],
+            tls,
+            connect_timeout: Duration::from_secs(3),
+            ..Default::default()
+        })
+    };
+    // A certificate of another CA: no session.
+    assert!(client(Some(certificates(&stranger, true))).is_err());
+    let as_role = |role: &str| {
+        let role = match role {
+            "coordinator" => dallebot::process::Role::Coordinator,
+            "daemon" => dallebot::process::Role::Daemon,
+            _ => dallebot::process::Role::Node,
+        };
+        let tls = dallebot::process::role_tls(&lab, role).unwrap();
+        client(Some(tls.to_tls())).unwrap()
+    };
+    let router = format!("quic/{}", eps[0]);
+    roles_keep_to_their_keys(&text, &router, &file, &log, &flags, &as_role);
+}
+
+/// With the daemons of `file` proving roles by `flags` (machine a at `router`, logging
+/// to `log`), and `as_role` a client of machine a with a role's credentials: a daemon's
+/// and a node's cannot command a daemon, the coordinator's can (the deployment is then
+/// refused by the daemon itself: it has no coordinator); during a legitimate run, a
+/// holder of a daemon's forges a stop and an abort for every machine and a failed status,
+/// and the run goes on to its end, whole.
+fn roles_keep_to_their_keys(
+    text: &str,
+    router: &str,
+    file: &std::path::Path,
+    log: &std::path::Path,
+    flags: &[&str],
+    as_role: &dyn Fn(&str) -> dallebot::shm::net::Net,
+) {
+    let deploy = |run: &str| deploy_message(run, router, text).to_string().into_bytes();
+    for (role, run) in [
+        ("daemon", "r00000000000000d1"),
+        ("node", "r00000000000000d2"),
+        ("coordinator", "r00000000000000d3"),
     ] {
-        let p = peer_as(&eps[0], Some((user, password))).unwrap();
+        let p = as_role(role);
         std::thread::sleep(Duration::from_millis(300));
         p.put(&format!("dallebot-ctl/a/{run}"), deploy(run))
             .unwrap();
     }
-    let said = wait_for_log(&log, "r00000000000000d3");
+    let said = wait_for_log(log, "r00000000000000d3");
     assert!(
         said.contains("run `r00000000000000d3`: no coordinator"),
         "{said}"
     );
     assert!(!said.contains("d1") && !said.contains("d2"), "{said}");
 
-    // During a legitimate run, a holder of the daemon password forges a stop and an abort
-    // for every machine and a failed status: the run goes on to its end, whole.
-    let rec = dir.path().join("run.mcap");
+    let rec = file.with_extension("mcap");
     let run = Command::new(exe())
-        .args(["run", path_str(&file), "--record", path_str(&rec)])
-        .args(["--auth", path_str(&auth)])
+        .args(["run", path_str(file), "--record", path_str(&rec)])
+        .args(flags)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let forger = peer_as(&eps[0], Some(("daemon", "d-91bc"))).unwrap();
+    let forger = as_role("daemon");
     let sniffer = forger.listen("dallebot/*/tick/n").unwrap();
     let (key, _) = loop {
         if let Some(sample) = sniffer.recv_timeout(Duration::from_secs(20)).unwrap() {
@@ -831,5 +944,5 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
     let out = run.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(&text));
+    assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(text));
 }

@@ -8,39 +8,10 @@ use dallebot::shm::wire::WireEvent;
 use dallebot::shm::{Envelope, Time, encode};
 use std::time::Duration;
 
-/// A CA and one certificate for 127.0.0.1 signed by it, as PEM files in `dir`.
-fn certificates(dir: &std::path::Path) -> Tls {
-    use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
-    let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();
-    ca.distinguished_name
-        .push(DnType::CommonName, "dallebot test CA");
-    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    let ca_key = KeyPair::generate().unwrap();
-    let ca_pem = ca.self_signed(&ca_key).unwrap().pem();
-    let issuer = Issuer::new(ca, ca_key);
-    let mut leaf = CertificateParams::new(vec!["127.0.0.1".to_owned()]).unwrap();
-    leaf.extended_key_usages = vec![
-        rcgen::ExtendedKeyUsagePurpose::ServerAuth,
-        rcgen::ExtendedKeyUsagePurpose::ClientAuth,
-    ];
-    let leaf_key = KeyPair::generate().unwrap();
-    let leaf_pem = leaf.signed_by(&leaf_key, &issuer).unwrap().pem();
-    let tls = Tls {
-        root_ca: dir.join("ca.pem"),
-        certificate: dir.join("machine.pem"),
-        private_key: dir.join("machine.key"),
-        mutual: true,
-    };
-    std::fs::write(&tls.root_ca, ca_pem).unwrap();
-    std::fs::write(&tls.certificate, leaf_pem).unwrap();
-    std::fs::write(&tls.private_key, leaf_key.serialize_pem()).unwrap();
-    tls
-}
-
 #[test]
 fn streams_cross_mutual_tls_with_generated_certificates() {
     let dir = tempfile::tempdir().unwrap();
-    let tls = certificates(dir.path());
+    let tls = certificates(dir.path(), true);
     let ep = format!("tls/127.0.0.1:{}", free_ports(1)[0]);
     let router = Net::open(&NetConfig {
         router: true,

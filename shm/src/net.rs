@@ -148,7 +148,8 @@ impl NetConfig {
                 json_str(&tls.private_key),
             )?;
             set("transport/link/tls/enable_mtls", tls.mutual.to_string())?;
-            set("transport/link/protocols", "[\"tls\"]".into())?;
+            // Only encrypted links: QUIC (which holds under load) or TLS.
+            set("transport/link/protocols", "[\"quic\",\"tls\"]".into())?;
         }
         if let Some(auth) = &self.auth {
             set("transport/auth/usrpwd/user", json_string(&auth.user))?;
@@ -274,7 +275,8 @@ impl Net {
 
     /// Subscribes to `key`; `presence` names a liveliness token that tells publishers this
     /// subscriber exists (declared after the subscription, so seeing it means the
-    /// subscription has arrived too).
+    /// subscription has arrived too). The token goes once the stream's end has arrived, so
+    /// that the publisher knows when it may close its session.
     pub fn subscriber(
         &self,
         key: &str,
@@ -297,7 +299,7 @@ impl Net {
             stream: stream.to_owned(),
             type_name: type_name.to_owned(),
             subscriber,
-            _presence: token,
+            presence: std::sync::Mutex::new(Some(token)),
             order: Default::default(),
         })
     }
@@ -337,6 +339,18 @@ impl Net {
                 });
             }
             std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits until no token matches `pattern`, for at most `timeout`; how many are left.
+    pub fn wait_gone(&self, pattern: &str, timeout: Duration) -> Result<usize, NetError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = self.alive(pattern, Duration::from_millis(200))?.len();
+            if left == 0 || Instant::now() >= deadline {
+                return Ok(left);
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 }
@@ -439,7 +453,8 @@ pub struct NetSubscriber {
     stream: String,
     type_name: String,
     subscriber: SampleQueue,
-    _presence: zenoh::liveliness::LivelinessToken,
+    /// Held until the stream's end has arrived.
+    presence: std::sync::Mutex<Option<zenoh::liveliness::LivelinessToken>>,
     order: std::sync::Mutex<StreamOrder>,
 }
 
@@ -474,6 +489,10 @@ impl NetSubscriber {
                     .expect("stream order")
                     .check(&event)
                     .map_err(refused)?;
+                if matches!(event, WireEvent::End) {
+                    // Tells the producer that its end arrived.
+                    drop(self.presence.lock().expect("presence").take());
+                }
                 Ok(Some(event))
             }
         }

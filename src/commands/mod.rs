@@ -68,6 +68,11 @@ pub struct TlsArgs {
     /// Require certificates from both ends (mutual TLS).
     #[arg(long, requires = "tls_ca")]
     mtls: bool,
+    /// The lab's certificates with roles: `ca.pem`, and `<role>.pem` (common name
+    /// `dallebot-<role>`) with `<role>.key` for each of coordinator, daemon and node;
+    /// mutual TLS, each process proving its own role.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["tls_ca", "tls_cert", "tls_key", "mtls"])]
+    tls_dir: Option<PathBuf>,
     /// The lab's password file: one `role:password` line for each of coordinator, daemon
     /// and node, readable by its owner only (mode 600); the same file on every machine.
     #[arg(long, value_name = "FILE")]
@@ -75,13 +80,22 @@ pub struct TlsArgs {
 }
 
 impl TlsArgs {
-    pub fn paths(&self) -> Option<dallebot::process::TlsPaths> {
-        Some(dallebot::process::TlsPaths {
-            ca: self.tls_ca.clone()?,
-            cert: self.tls_cert.clone()?,
-            key: self.tls_key.clone()?,
-            mutual: self.mtls,
-        })
+    /// The certificates a process of `role` presents, if any.
+    pub fn paths(
+        &self,
+        role: dallebot::process::Role,
+    ) -> Result<Option<dallebot::process::TlsPaths>, dallebot::executor::RunError> {
+        if let Some(dir) = &self.tls_dir {
+            return dallebot::process::role_tls(dir, role).map(Some);
+        }
+        Ok(self.tls_ca.clone().and_then(|ca| {
+            Some(dallebot::process::TlsPaths {
+                ca,
+                cert: self.tls_cert.clone()?,
+                key: self.tls_key.clone()?,
+                mutual: self.mtls,
+            })
+        }))
     }
 
     pub fn auth(

@@ -62,7 +62,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             collect: false,
             stop: Some(stop),
             machine: args.machine,
-            tls: args.tls.paths(),
+            tls: args.tls.paths(process::Role::Coordinator)?,
             auth: args.tls.auth()?,
         };
         dallebot::run_maybe_recorded(&df, record, |tap| process::run(&df, options, tap))

@@ -9,8 +9,12 @@
 //! daemons), nobody on a daemon's statuses (a daemon publishes its own), only nodes and
 //! daemons on a run's streams, and no node on the tokens that say a daemon or a
 //! coordinator is alive.
+//!
+//! With `--tls-dir DIR` the roles are certificates instead: the lab's CA signs one
+//! certificate per role, whose common name is `dallebot-<role>`, and the same rules judge
+//! each link by the name its certificate proved.
 
-use super::setup_err;
+use super::{TlsPaths, setup_err};
 use crate::executor::RunError;
 use dallebot_shm::net::Credentials;
 use std::collections::BTreeMap;
@@ -27,12 +31,18 @@ pub enum Role {
 impl Role {
     const ALL: [Role; 3] = [Role::Coordinator, Role::Daemon, Role::Node];
 
-    fn user(self) -> &'static str {
+    /// The role's name: its user in the password file, its files in a `--tls-dir`.
+    pub fn user(self) -> &'static str {
         match self {
             Role::Coordinator => "coordinator",
             Role::Daemon => "daemon",
             Role::Node => "node",
         }
+    }
+
+    /// The common name of the role's certificates.
+    pub fn common_name(self) -> String {
+        format!("dallebot-{}", self.user())
     }
 }
 
@@ -70,6 +80,27 @@ impl AuthFile {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// The certificate and key of `role` in a `--tls-dir` (`ca.pem`, `<role>.pem`,
+/// `<role>.key`), with certificates required from both ends.
+pub fn role_tls(dir: &Path, role: Role) -> Result<TlsPaths, RunError> {
+    let tls = TlsPaths {
+        ca: dir.join("ca.pem"),
+        cert: dir.join(format!("{}.pem", role.user())),
+        key: dir.join(format!("{}.key", role.user())),
+        mutual: true,
+    };
+    for file in [&tls.ca, &tls.cert, &tls.key] {
+        if !file.is_file() {
+            return Err(setup_err(format!(
+                "{}: no such file; a --tls-dir holds the lab's ca.pem and, for each of coordinator, daemon and node, <role>.pem (common name dallebot-<role>) and <role>.key",
+                file.display()
+            )));
+        }
+    }
+    check_private(&tls.key).map_err(|e| setup_err(format!("{}: {e}", tls.key.display())))?;
+    Ok(tls)
 }
 
 /// A password file others can read is no secret: refused, with the fix.
@@ -153,12 +184,16 @@ pub fn access_control() -> String {
     { id: "coordinator", usernames: ["coordinator"] },
     { id: "daemon", usernames: ["daemon"] },
     { id: "node", usernames: ["node"] },
+    { id: "coordinator-cert", cert_common_names: ["dallebot-coordinator"] },
+    { id: "daemon-cert", cert_common_names: ["dallebot-daemon"] },
+    { id: "node-cert", cert_common_names: ["dallebot-node"] },
   ],
   policies: [
-    { rules: ["commands"], subjects: ["daemon", "node"] },
-    { rules: ["statuses"], subjects: ["coordinator", "daemon", "node"] },
-    { rules: ["streams"], subjects: ["coordinator"] },
-    { rules: ["tokens"], subjects: ["node"] },
+    { rules: ["commands"], subjects: ["daemon", "node", "daemon-cert", "node-cert"] },
+    { rules: ["statuses"], subjects: ["coordinator", "daemon", "node",
+      "coordinator-cert", "daemon-cert", "node-cert"] },
+    { rules: ["streams"], subjects: ["coordinator", "coordinator-cert"] },
+    { rules: ["tokens"], subjects: ["node", "node-cert"] },
   ],
 }"#
     .to_owned()
@@ -167,6 +202,37 @@ pub fn access_control() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_rules_name_every_role_by_user_and_by_certificate() {
+        let rules = access_control();
+        for role in Role::ALL {
+            assert!(rules.contains(&format!("usernames: [\"{}\"]", role.user())));
+            assert!(rules.contains(&format!("cert_common_names: [\"{}\"]", role.common_name())));
+        }
+    }
+
+    #[test]
+    fn a_tls_dir_names_the_file_it_lacks() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in ["ca.pem", "daemon.pem", "daemon.key"] {
+            std::fs::write(dir.path().join(f), "x").unwrap();
+        }
+        use std::os::unix::fs::PermissionsExt;
+        let key = dir.path().join("daemon.key");
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let daemon = role_tls(dir.path(), Role::Daemon).unwrap();
+        assert_eq!(daemon.cert, dir.path().join("daemon.pem"));
+        assert!(daemon.mutual);
+        let e = role_tls(dir.path(), Role::Node).unwrap_err().to_string();
+        assert!(
+            e.contains("node.pem: no such file") && e.contains("dallebot-<role>"),
+            "{e}"
+        );
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let e = role_tls(dir.path(), Role::Daemon).unwrap_err().to_string();
+        assert!(e.contains("chmod 600"), "{e}");
+    }
 
     #[test]
     fn a_file_names_each_role_once_with_a_password() {

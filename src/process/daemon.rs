@@ -35,6 +35,8 @@ pub struct DaemonOptions {
     /// descriptor's other machines); 0 when the daemon cannot know (`--connect` by hand).
     pub mesh: usize,
     pub tls: Option<TlsPaths>,
+    /// What this machine's node processes present: with a `--tls-dir`, the node role's.
+    pub node_tls: Option<TlsPaths>,
     pub auth: Option<AuthFile>,
     /// Serve without authentication on a network that is not loopback.
     pub insecure: bool,
@@ -54,8 +56,10 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
         tls: options.tls.as_ref().map(TlsPaths::to_tls),
         connect_timeout: Duration::from_secs(3),
         auth: options.auth.as_ref().map(|a| a.credentials(Role::Daemon)),
-        // With roles to tell apart, each may put only on its own keys.
-        access_control: options.auth.as_ref().map(|_| access_control()),
+        // With roles to tell apart (passwords, or certificates that name them), each may
+        // put only on its own keys.
+        access_control: (options.auth.is_some() || options.tls.as_ref().is_some_and(|t| t.mutual))
+            .then(access_control),
     })
     .map_err(setup_err)?;
     let commands = net
@@ -68,6 +72,9 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
         options.listen.join(", ")
     );
     if let Some(w) = &warning {
+        eprintln!("{w}");
+    }
+    if let Some(w) = tls_link_warning(&options) {
         eprintln!("{w}");
     }
     let daemon = Daemon {
@@ -99,7 +106,7 @@ fn security_warning(o: &DaemonOptions) -> Result<Option<String>, RunError> {
     let listed: Vec<&str> = exposed.iter().map(|e| e.as_str()).collect();
     if !o.insecure {
         return Err(setup_err(format!(
-            "refusing to listen on {} without authentication: anyone who reaches it could run code on this machine; give every machine the lab's password file (--auth FILE) or a certificate of the lab's CA (--tls-ca, --tls-cert, --tls-key, --mtls), or pass --insecure on a network you trust",
+            "refusing to listen on {} without authentication: anyone who reaches it could run code on this machine; give every machine the lab's password file (--auth FILE) or its certificates (--tls-dir DIR, or --tls-ca, --tls-cert, --tls-key, --mtls), or pass --insecure on a network you trust",
             listed.join(", ")
         )));
     }
@@ -107,6 +114,25 @@ fn security_warning(o: &DaemonOptions) -> Result<Option<String>, RunError> {
         "WARNING (--insecure): anyone who can reach {} can run code on this machine as this user",
         listed.join(", ")
     )))
+}
+
+/// zenoh 1.10's `tls/` link does not hold under two-way load (upstream issue #2557): in
+/// tests/soak.rs it delivered a damaged frame in one run and stalled in another, where
+/// `quic/` with the same certificates held.
+fn tls_link_warning(o: &DaemonOptions) -> Option<String> {
+    let tls: Vec<&str> = o
+        .listen
+        .iter()
+        .chain(&o.connect)
+        .filter(|e| e.starts_with("tls/"))
+        .map(String::as_str)
+        .collect();
+    (!tls.is_empty()).then(|| {
+        format!(
+            "WARNING: {} use zenoh's TLS link, which fails under heavy traffic both ways (zenoh issue #2557); use quic/ endpoints with the same certificates",
+            tls.join(", ")
+        )
+    })
 }
 
 /// Whether a zenoh endpoint (`tcp/127.0.0.1:7447`, `tls/[::1]:7447`) is on loopback.
@@ -169,7 +195,7 @@ impl Daemon<'_> {
             .map_err(|e| e.to_string())?;
         check_placement(&df, &launch, &machine)?;
         // This machine's own network settings, never the sender's, reach its nodes.
-        launch.tls = self.options.tls.clone();
+        launch.tls = self.options.node_tls.clone();
         launch.auth = self.options.auth.as_ref().map(|a| a.path().to_owned());
         let (tx, rx) = crossbeam_channel::unbounded();
         {
@@ -344,6 +370,7 @@ mod tests {
                 mutual,
                 ..TlsPaths::default()
             }),
+            node_tls: None,
             auth: None,
             insecure,
             exe: PathBuf::new(),
@@ -388,5 +415,17 @@ mod tests {
             .unwrap()
             .unwrap();
         assert!(w.contains("--insecure") && w.contains("run code"), "{w}");
+    }
+
+    #[test]
+    fn a_tls_link_is_warned_of_and_quic_is_not() {
+        let mut o = options(&["quic/10.0.0.2:7447"], Some(true), false);
+        assert_eq!(tls_link_warning(&o), None);
+        o.connect = vec!["tls/10.0.0.3:7447".into()];
+        let w = tls_link_warning(&o).unwrap();
+        assert!(
+            w.contains("tls/10.0.0.3:7447") && w.contains("quic/"),
+            "{w}"
+        );
     }
 }

@@ -29,7 +29,7 @@ mod node;
 pub mod placement;
 mod run_id;
 
-pub use auth::AuthFile;
+pub use auth::{AuthFile, Role, role_tls};
 pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};
 pub use launcher::{Launcher, sweep_dead};

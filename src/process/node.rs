@@ -17,7 +17,7 @@ use dallebot_shm::wire::WireEvent;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// The whole node process: reads the descriptor and launch files, runs the node and tells
 /// the launcher how it ended. Returns whether it succeeded.
@@ -113,7 +113,20 @@ pub fn node_main(
         (!launch.fast).then_some(started),
         &stop,
     );
-    // Let zenoh deliver what was put before the session closes.
+    // Closing the session can lose what it has not sent yet (QUIC drops it): wait until
+    // every remote subscriber has seen each stream's end, as it says by withdrawing its
+    // presence token.
+    if let (Ok(_), Some(net)) = (&result, &net) {
+        for (pattern, _) in &remote {
+            match net.wait_gone(pattern, END_ACK_TIMEOUT) {
+                Ok(0) => {}
+                Ok(left) => eprintln!(
+                    "node `{node_id}`: {left} subscribers of `{pattern}` had not seen its end after {END_ACK_TIMEOUT:?}"
+                ),
+                Err(e) => eprintln!("node `{node_id}`: {e}"),
+            }
+        }
+    }
     drop(net);
     // An input that ended because its stream broke says why, not just that it ended.
     match (result, broken.lock().expect("broken").take()) {
@@ -123,6 +136,10 @@ pub fn node_main(
         (result, _) => result,
     }
 }
+
+/// How long a node that ended well waits for its remote subscribers to see its ends (a
+/// busy consumer may still be working through what came before).
+const END_ACK_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// The first reason an input's stream broke (undecodable bytes, a message out of order).
 type Broken = Arc<Mutex<Option<String>>>;

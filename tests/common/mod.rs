@@ -105,9 +105,78 @@ pub fn free_ports(n: usize) -> Vec<u16> {
     let mut ports = Vec::new();
     while ports.len() < n {
         let port = base + NEXT.fetch_add(1, Ordering::Relaxed) % 12000;
-        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+            && std::net::UdpSocket::bind(("127.0.0.1", port)).is_ok()
+        {
             ports.push(port);
         }
     }
     ports
+}
+
+/// A CA of its own: its PEM and what signs with it.
+fn test_ca() -> (String, rcgen::Issuer<'static, rcgen::KeyPair>) {
+    use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
+    let mut ca = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca.distinguished_name
+        .push(DnType::CommonName, "dallebot test CA");
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let ca_key = KeyPair::generate().unwrap();
+    let ca_pem = ca.self_signed(&ca_key).unwrap().pem();
+    (ca_pem, Issuer::new(ca, ca_key))
+}
+
+/// A certificate for 127.0.0.1 named `common_name`, signed by `issuer`, and its key (PEM).
+fn test_leaf(
+    issuer: &rcgen::Issuer<'static, rcgen::KeyPair>,
+    common_name: &str,
+) -> (String, String) {
+    use rcgen::{CertificateParams, DnType, ExtendedKeyUsagePurpose, KeyPair};
+    let mut leaf = CertificateParams::new(vec!["127.0.0.1".to_owned()]).unwrap();
+    leaf.distinguished_name
+        .push(DnType::CommonName, common_name);
+    leaf.extended_key_usages = vec![
+        ExtendedKeyUsagePurpose::ServerAuth,
+        ExtendedKeyUsagePurpose::ClientAuth,
+    ];
+    let key = KeyPair::generate().unwrap();
+    let pem = leaf.signed_by(&key, issuer).unwrap().pem();
+    (pem, key.serialize_pem())
+}
+
+/// A private file: keys are refused when others can read them.
+fn write_private(path: &Path, text: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::write(path, text).unwrap();
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
+}
+
+/// A CA and one certificate for 127.0.0.1 signed by it, in `dir`; `mutual` asks for the
+/// other side's certificate too.
+#[allow(dead_code)]
+pub fn certificates(dir: &Path, mutual: bool) -> dallebot::shm::net::Tls {
+    let (ca, issuer) = test_ca();
+    let (cert, key) = test_leaf(&issuer, "a lab machine");
+    let tls = dallebot::shm::net::Tls {
+        root_ca: dir.join("ca.pem"),
+        certificate: dir.join("machine.pem"),
+        private_key: dir.join("machine.key"),
+        mutual,
+    };
+    std::fs::write(&tls.root_ca, ca).unwrap();
+    std::fs::write(&tls.certificate, cert).unwrap();
+    write_private(&tls.private_key, &key);
+    tls
+}
+
+/// A `--tls-dir` in `dir`: a CA, and a certificate per role named `dallebot-<role>`.
+#[allow(dead_code)]
+pub fn role_certificates(dir: &Path) {
+    let (ca, issuer) = test_ca();
+    std::fs::write(dir.join("ca.pem"), ca).unwrap();
+    for role in ["coordinator", "daemon", "node"] {
+        let (cert, key) = test_leaf(&issuer, &format!("dallebot-{role}"));
+        std::fs::write(dir.join(format!("{role}.pem")), cert).unwrap();
+        write_private(&dir.join(format!("{role}.key")), &key);
+    }
 }
