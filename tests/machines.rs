@@ -119,14 +119,7 @@ fn three_machines_over_quic_with_mutual_tls_give_the_in_process_digest() {
     let stranger = certificates(&stranger_dir, true);
     // Each daemon answers a client with the lab's certificate, and only such a client.
     for ep in &eps {
-        let client = |tls: Option<dallebot::shm::net::Tls>| {
-            dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
-                connect: vec![format!("quic/{ep}")],
-                tls,
-                connect_timeout: Duration::from_secs(1),
-                ..Default::default()
-            })
-        };
+        let client = |tls| quic_client(ep, tls);
         let deadline = Instant::now() + Duration::from_secs(20);
         while client(Some(tls.clone())).is_err() {
             assert!(Instant::now() < deadline, "no daemon answers on quic/{ep}");
@@ -495,6 +488,19 @@ fn peer_as(
     })
 }
 
+/// A zenoh client of the daemon at `quic/{endpoint}` presenting `tls`.
+fn quic_client(
+    endpoint: &str,
+    tls: Option<dallebot::shm::net::Tls>,
+) -> Result<dallebot::shm::net::Net, dallebot::shm::net::NetError> {
+    dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
+        connect: vec![format!("quic/{endpoint}")],
+        tls,
+        connect_timeout: Duration::from_secs(3),
+        ..Default::default()
+    })
+}
+
 /// A paced run of `file` half a second into its run: the coordinator, a node process per
 /// daemon and the run id.
 fn started(file: &std::path::Path, daemons: &Daemons) -> (Child, Vec<u32>, String) {
@@ -850,14 +856,7 @@ fn with_role_certificates_strangers_cannot_connect_and_roles_keep_to_their_keys(
     let flags = ["--tls-dir", path_str(&lab)];
     let _daemons = daemons_logging(&file, &log, &flags);
     wait_for_log(&log, "listening on");
-    let client = |tls: Option<dallebot::shm::net::Tls>| {
-        dallebot::shm::net::Net::open(&dallebot::shm::net::NetConfig {
-            connect: vec![format!("quic/{}", eps[0])],
-            tls,
-            connect_timeout: Duration::from_secs(3),
-            ..Default::default()
-        })
-    };
+    let client = |tls| quic_client(&eps[0], tls);
     // A certificate of another CA: no session.
     assert!(client(Some(certificates(&stranger, true))).is_err());
     let as_role = |role: &str| {
