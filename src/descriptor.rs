@@ -229,6 +229,8 @@ pub fn json_schema() -> String {
 
 /// Parses descriptor text; `file` names it in diagnostics.
 pub fn parse(file: &str, text: &str) -> Result<Descriptor, Diagnostics> {
+    // Editors on Windows start UTF-8 files with a byte-order mark.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let options = marked_yaml::LoaderOptions::default().error_on_duplicate_keys(true);
     let node = marked_yaml::parse_yaml_with_options(0, text, options)
         .map_err(|e| Diagnostics::one(load_error(file, e)))?;
@@ -331,6 +333,16 @@ mod tests {
             SourceSpec::Timer(t) => assert_eq!(t.period.value, "10ms"),
             other => panic!("{other:?}"),
         }
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_not_part_of_the_first_key() {
+        let d = parse(
+            "bom.yaml",
+            "\u{feff}# yaml-language-server: $schema=x\nseed: 3\nnodes: []\n",
+        )
+        .unwrap();
+        assert_eq!(d.seed.unwrap().value, 3);
     }
 
     #[test]

@@ -218,3 +218,60 @@ fn broken_image_files_are_errors_that_name_the_file() {
     }
     assert!(!out.join("plan.json").exists(), "no plan from a failed run");
 }
+
+#[test]
+fn images_out_of_bounds_are_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    // One pixel once panicked inside imageproc's labelling.
+    let dot = dir.path().join("dot.png");
+    write_as(
+        DynamicImage::ImageRgb8(image::RgbImage::from_pixel(1, 1, Rgb([200, 30, 30]))),
+        ImageFormat::Png,
+        &dot,
+    );
+    let o = plan(&dot, &out, &[]);
+    assert_clear_failure(&o, &["dot.png", "1 x 1 pixels", "too small", "at least 64"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    // 41 megapixels of one colour in a few kilobytes: refused from the header, before any
+    // pixel is decoded (it took 42 s and 7.9 GB at 13000 x 13000).
+    let huge = dir.path().join("huge.png");
+    write_as(
+        DynamicImage::ImageLuma8(image::GrayImage::new(6400, 6400)),
+        ImageFormat::Png,
+        &huge,
+    );
+    let o = plan(&huge, &out, &[]);
+    assert_clear_failure(&o, &["huge.png", "6400 x 6400 pixels", "40 megapixels"]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        !out.join("plan.json").exists(),
+        "no plan from a refused image"
+    );
+
+    // A depth image of 65.535 m everywhere puts every object metres away: a plan the arm
+    // refuses is no success, and it is kept under a name that says so.
+    let png = scene(dir.path());
+    let far = dir.path().join("far.png");
+    let (w, h) = image::image_dimensions(&png).unwrap();
+    write_as(
+        DynamicImage::ImageLuma16(image::ImageBuffer::from_pixel(
+            w,
+            h,
+            image::Luma([65535u16]),
+        )),
+        ImageFormat::Png,
+        &far,
+    );
+    let o = plan(&png, &out, &["--depth", path_str(&far)]);
+    assert_clear_failure(
+        &o,
+        &[
+            "the arm would refuse this plan",
+            "step 0",
+            "plan.refused.json",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(out.join("plan.refused.json").exists() && !out.join("plan.json").exists());
+}

@@ -7,9 +7,9 @@
 //! and asks, inside the box only, which pixels look more like the object than like what
 //! surrounds it.
 
+use crate::labels::{Connectivity, label};
 use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage};
-use imageproc::region_labelling::{Connectivity, connected_components};
 
 /// A box in image pixels: (x0, y0) inclusive, (x1, y1) exclusive.
 pub type PixelBox = [f32; 4];
@@ -167,13 +167,14 @@ fn smooth(bits: &[bool], w: u32, h: u32) -> Vec<bool> {
 /// The connected part with most pixels in the box's central half (the detector centres its
 /// boxes on the object).
 fn central_part(bits: &[bool], w: u32, h: u32) -> Option<Vec<bool>> {
-    let labels = connected_components(&gray(bits, w, h), Connectivity::Eight, Luma([0u8]));
-    let n = labels.pixels().map(|p| p.0[0]).max().unwrap_or(0) as usize;
+    let labels = label(bits, w, h, Connectivity::Eight);
+    let n = labels.iter().copied().max().unwrap_or(0) as usize;
     let mut central = vec![0u64; n + 1];
-    for (u, v, l) in labels.enumerate_pixels() {
+    for (i, &l) in labels.iter().enumerate() {
+        let (u, v) = (i as u32 % w, i as u32 / w);
         let inner = (w / 4..w - w / 4).contains(&u) && (h / 4..h - h / 4).contains(&v);
-        if l.0[0] > 0 && inner {
-            central[l.0[0] as usize] += 1;
+        if l > 0 && inner {
+            central[l as usize] += 1;
         }
     }
     let (best, &count) = central
@@ -181,23 +182,24 @@ fn central_part(bits: &[bool], w: u32, h: u32) -> Option<Vec<bool>> {
         .enumerate()
         .skip(1)
         .max_by_key(|(_, c)| **c)?;
-    (count > 0).then(|| labels.pixels().map(|p| p.0[0] as usize == best).collect())
+    (count > 0).then(|| labels.iter().map(|&l| l as usize == best).collect())
 }
 
 /// Fills the holes of `bits`: background not connected to the border.
 fn fill_holes(bits: &[bool], w: u32, h: u32) -> Vec<bool> {
     let inverse: Vec<bool> = bits.iter().map(|b| !b).collect();
-    let labels = connected_components(&gray(&inverse, w, h), Connectivity::Four, Luma([0u8]));
+    let labels = label(&inverse, w, h, Connectivity::Four);
     let mut outside = std::collections::BTreeSet::new();
-    for (u, v, l) in labels.enumerate_pixels() {
-        if l.0[0] > 0 && (u == 0 || v == 0 || u == w - 1 || v == h - 1) {
-            outside.insert(l.0[0]);
+    for (i, &l) in labels.iter().enumerate() {
+        let (u, v) = (i as u32 % w, i as u32 / w);
+        if l > 0 && (u == 0 || v == 0 || u == w - 1 || v == h - 1) {
+            outside.insert(l);
         }
     }
     labels
-        .pixels()
+        .iter()
         .zip(bits)
-        .map(|(l, &b)| b || (l.0[0] > 0 && !outside.contains(&l.0[0])))
+        .map(|(&l, &b)| b || (l > 0 && !outside.contains(&l)))
         .collect()
 }
 

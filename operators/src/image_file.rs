@@ -39,7 +39,20 @@ pub enum ImageFileError {
         "depth image `{path}` is {found}; a depth image must be a 16-bit greyscale PNG in millimetres"
     )]
     NotDepth { path: String, found: String },
+    #[error(
+        "`{path}` is {width} x {height} pixels, more than the {} megapixels read; scale it down (a table's photo needs far fewer)",
+        MAX_PIXELS / 1_000_000
+    )]
+    TooLarge {
+        path: String,
+        width: u32,
+        height: u32,
+    },
 }
+
+/// The most pixels an image may have, checked from its header before anything is
+/// decoded: a camera's photo has a few megapixels, a small file can claim billions.
+pub const MAX_PIXELS: u64 = 40_000_000;
 
 /// Reads a colour image (JPEG, PNG, WebP) as 8-bit RGB, upright.
 pub fn read_colour(path: &Path) -> Result<RgbImage, ImageFileError> {
@@ -118,6 +131,14 @@ fn decode(bytes: &[u8], name: &str, format: ImageFormat) -> Result<DynamicImage,
     let mut decoder = ImageReader::with_format(Cursor::new(bytes), format)
         .into_decoder()
         .map_err(|e| damaged(e.to_string()))?;
+    let (width, height) = decoder.dimensions();
+    if u64::from(width) * u64::from(height) > MAX_PIXELS {
+        return Err(ImageFileError::TooLarge {
+            path: name.into(),
+            width,
+            height,
+        });
+    }
     let orientation = decoder
         .orientation()
         .map_err(|e| damaged(format!("its orientation (EXIF): {e}")))?;
@@ -216,6 +237,19 @@ mod tests {
     use super::*;
     use image::codecs::jpeg::JpegEncoder;
     use image::{Luma, Rgb, Rgba};
+
+    #[test]
+    fn an_image_beyond_the_pixel_limit_is_refused_from_its_header() {
+        // A 7000 x 6000 PNG of one colour: 42 megapixels in a few kilobytes.
+        let big = DynamicImage::ImageLuma8(image::GrayImage::new(7000, 6000));
+        let png = encoded(&big, ImageFormat::Png);
+        assert!(png.len() < 1_000_000, "{} bytes", png.len());
+        let err = decode_colour(&png, "huge.png").unwrap_err().to_string();
+        assert!(
+            err.contains("`huge.png` is 7000 x 6000 pixels") && err.contains("40 megapixels"),
+            "{err}"
+        );
+    }
 
     /// A picture whose corners differ, so a turn or a mirror shows.
     fn corners(w: u32, h: u32) -> RgbImage {

@@ -21,6 +21,7 @@ pub mod eval;
 pub mod image_file;
 pub mod imagine;
 pub mod instance;
+pub mod labels;
 pub mod layout;
 pub mod learned;
 pub mod messages;

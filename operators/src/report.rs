@@ -483,11 +483,22 @@ pub fn summary(p: &Parts) -> String {
 }
 
 /// Writes `report.html`, `plan.json`, the chosen `goal.png` and `summary.txt` into `dir`.
+/// A plan the arm would refuse (the bridge's own checks, default settings) is no result:
+/// it is written as `plan.refused.json` for inspection, and the error names the step, its
+/// object and the check.
 pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create `{}`: {e}", dir.display()))?;
+    let checked = dallebot_bridge::plan::validate(
+        p.plan.clone(),
+        &dallebot_bridge::config::Config::default(),
+    );
     let plan = serde_json::to_string_pretty(&p.plan).expect("a plan serialises");
-    let path = dir.join("plan.json");
-    std::fs::write(&path, plan).map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    let plan_path = dir.join(match checked {
+        Ok(_) => "plan.json",
+        Err(_) => "plan.refused.json",
+    });
+    std::fs::write(&plan_path, plan)
+        .map_err(|e| format!("cannot write `{}`: {e}", plan_path.display()))?;
     let path = dir.join("report.html");
     std::fs::write(&path, html(p))
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
@@ -497,5 +508,15 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     let path = dir.join("summary.txt");
     std::fs::write(&path, summary(p))
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
-    Ok(())
+    checked.map(|_| ()).map_err(|r| {
+        let object = r
+            .step
+            .and_then(|i| p.plan.steps.get(i))
+            .map(|s| format!(" (object {} `{}`)", s.object, p.plan.label(s.object)))
+            .unwrap_or_default();
+        format!(
+            "the arm would refuse this plan: {r}{object}; it is written to `{}` for inspection",
+            plan_path.display()
+        )
+    })
 }

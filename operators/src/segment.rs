@@ -12,9 +12,9 @@
 //! 4. Connected components; a component whose distance transform has two or more prominent
 //!    peaks (two touching apples) is split by growing those peaks back inside it.
 
+use crate::labels::{Connectivity, label};
 use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage};
-use imageproc::region_labelling::{Connectivity, connected_components};
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
@@ -250,8 +250,7 @@ fn to_gray(bits: &[bool], w: u32, h: u32) -> GrayImage {
 
 /// Labels of 8-connected components of `bits`, with each label's pixel count.
 fn components(bits: &[bool], w: u32, h: u32, conn: Connectivity) -> (Vec<u32>, Vec<u64>) {
-    let labels = connected_components(&to_gray(bits, w, h), conn, Luma([0u8]));
-    let raw: Vec<u32> = labels.pixels().map(|p| p.0[0]).collect();
+    let raw = label(bits, w, h, conn);
     let n = raw.iter().copied().max().unwrap_or(0) as usize;
     let mut sizes = vec![0u64; n + 1];
     for &l in &raw {

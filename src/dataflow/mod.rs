@@ -10,6 +10,8 @@ use std::path::Path;
 use validate::validate;
 
 pub const DEFAULT_QUEUE_DEPTH: usize = 64;
+/// The deepest queue an input may ask for.
+pub const MAX_QUEUE_DEPTH: usize = 100_000;
 pub const DEFAULT_MAX_ITERATIONS: u32 = 16;
 
 /// A validated dataflow, ready to execute.

@@ -28,6 +28,16 @@ pub(super) fn validate(
         ids: BTreeMap::new(),
         specs: Vec::new(),
     };
+    if let Some(n) = d.nodes.get(MAX_NODES) {
+        // Checked first: validating tens of thousands of nodes only to refuse them is slow.
+        return Err(Diagnostics::one(Diagnostic::new(
+            v.at(&n.id),
+            format!(
+                "{} nodes, more than the {MAX_NODES} a dataflow may have: each node runs as a thread, or a process of its own",
+                d.nodes.len()
+            ),
+        )));
+    }
     let machines = v.machines();
     v.ids_and_operators(&machines);
     let mut nodes = Vec::new();
@@ -210,6 +220,13 @@ impl<'a> Validator<'a> {
                     SourceSpec::Timer(t) => match parse_duration(&t.period.value) {
                         Ok(period) => {
                             let count = t.count.as_ref().map(|c| c.value);
+                            if let Err(why) = timer_in_range(period, count) {
+                                self.push(
+                                    Diagnostic::new(self.at(&t.period), why)
+                                        .node(id)
+                                        .field("source.timer"),
+                                );
+                            }
                             if count == Some(0) {
                                 self.push(
                             Diagnostic::new(self.at(t.count.as_ref().expect("count is set")), "a timer needs at least one tick")
@@ -378,6 +395,33 @@ fn is_name(text: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
+/// The most nodes a dataflow may have.
+const MAX_NODES: usize = 1024;
+
+/// The longest timer period: a day.
+const MAX_PERIOD_NS: u64 = 86_400 * 1_000_000_000;
+/// How far a bounded timer may run in logical time: a hundred years, well inside the
+/// logical clock's nanoseconds (which end after about 584 years).
+const MAX_TIMER_NS: u64 = 100 * 365 * 86_400 * 1_000_000_000;
+
+/// A timer's ticks must stay inside the logical clock, or it stops early without a word.
+fn timer_in_range(period: u64, count: Option<u64>) -> Result<(), String> {
+    if period > MAX_PERIOD_NS {
+        return Err(format!(
+            "a timer period of {} is longer than a day",
+            humantime::format_duration(std::time::Duration::from_nanos(period))
+        ));
+    }
+    match count.map(|c| period.checked_mul(c)) {
+        Some(None) | Some(Some(MAX_TIMER_NS..)) => Err(format!(
+            "{} ticks of {} run past a hundred years of logical time",
+            count.unwrap_or_default(),
+            humantime::format_duration(std::time::Duration::from_nanos(period))
+        )),
+        _ => Ok(()),
+    }
+}
+
 fn parse_duration(text: &str) -> Result<u64, String> {
     let d = humantime::parse_duration(text.trim()).map_err(|e| e.to_string())?;
     let ns = u64::try_from(d.as_nanos()).map_err(|_| "too long".to_owned())?;
@@ -467,6 +511,21 @@ mod tests {
             e.contains("node `c`: the node has no inputs and no source"),
             "{e}"
         );
+        // Once two ticks and a silent exit 0.
+        let e = errors(
+            "nodes:\n  - id: a\n    operator: counter\n    source: { timer: { period: 10000000000s, count: 20 } }\n  - id: b\n    operator: counter\n    source: { timer: { period: 1h, count: 10000000 } }\n",
+        );
+        assert!(e.contains("is longer than a day"), "{e}");
+        assert!(
+            e.contains("10000000 ticks of 1h run past a hundred years"),
+            "{e}"
+        );
+        // 33,000 nodes once panicked spawning their threads.
+        let many: String = (0..1100)
+            .map(|i| format!("  - id: n{i}\n    operator: counter\n    source: once\n"))
+            .collect();
+        let e = errors(&format!("nodes:\n{many}"));
+        assert!(e.contains("1100 nodes, more than the 1024"), "{e}");
         let e = errors(
             "nodes:\n  - id: a\n    operator: counter\n    source: once\n  - id: b\n    operator: square\n    source: once\n    inputs:\n      n: { from: a/n }\n",
         );
@@ -532,6 +591,16 @@ mod tests {
             "{e}"
         );
         assert!(e.contains("queue depth must be at least 1"), "{e}");
+        // Once an abort allocating 32 TB, and a panic on the channel's capacity.
+        for depth in ["1000000000000", "18446744073709551615"] {
+            let e = errors(&format!(
+                "{TICK}  - id: sq\n    operator: square\n    inputs:\n      n: {{ from: tick/n, queue: {{ depth: {depth} }} }}\n"
+            ));
+            assert!(
+                e.contains(&format!("queue depth {depth} is more than 100000")),
+                "{e}"
+            );
+        }
     }
 
     #[test]

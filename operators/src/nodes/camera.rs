@@ -27,9 +27,21 @@ enum CameraSource {
 
 struct CameraNode(CameraSource);
 
-/// Reads a colour image (JPEG, PNG or WebP, by content), saying which file and what is wrong.
+/// The smallest side of a table's photo the pipeline takes: below it no object covers
+/// enough pixels to segment and describe.
+pub const MIN_SIDE: u32 = 64;
+
+/// Reads a colour image (JPEG, PNG or WebP, by content) of a table, saying which file and
+/// what is wrong.
 pub fn read_rgb(path: &str) -> Result<image::RgbImage, String> {
-    image_file::read_colour(Path::new(path)).map_err(|e| e.to_string())
+    let img = image_file::read_colour(Path::new(path)).map_err(|e| e.to_string())?;
+    let (w, h) = img.dimensions();
+    if w.min(h) < MIN_SIDE {
+        return Err(format!(
+            "`{path}` is {w} x {h} pixels: too small for a photo of a table, which needs at least {MIN_SIDE} on each side"
+        ));
+    }
+    Ok(img)
 }
 
 fn read_depth(path: &str) -> Result<project::Depth, String> {

@@ -1,7 +1,9 @@
 //! The inputs of a node: each resolved to the stream it reads, of the port's type, with its
 //! trigger, queue and feedback checked; a reactive node needs them all connected.
 
-use super::super::{DEFAULT_MAX_ITERATIONS, DEFAULT_QUEUE_DEPTH, Input, StreamRef};
+use super::super::{
+    DEFAULT_MAX_ITERATIONS, DEFAULT_QUEUE_DEPTH, Input, MAX_QUEUE_DEPTH, StreamRef,
+};
 use super::Validator;
 use crate::descriptor::{InputSpec, Located, NodeSpec, Trigger};
 use crate::diagnostic::{Diagnostic, nearest};
@@ -175,14 +177,18 @@ impl Validator<'_> {
             .and_then(|q| q.depth.as_ref())
             .map(|q| (q.value, Some(q)))
             .unwrap_or((DEFAULT_QUEUE_DEPTH, None));
-        if depth.0 == 0 {
+        let bad_depth = match depth.0 {
+            0 => Some("queue depth must be at least 1".to_owned()),
+            d if d > MAX_QUEUE_DEPTH => Some(format!(
+                "queue depth {d} is more than {MAX_QUEUE_DEPTH}: a queue's slots are allocated when the run starts"
+            )),
+            _ => None,
+        };
+        if let Some(message) = bad_depth {
             self.push(
-                Diagnostic::new(
-                    self.at(depth.1.expect("zero depth is set")),
-                    "queue depth must be at least 1",
-                )
-                .node(id)
-                .field(format!("inputs.{}.queue.depth", name.value)),
+                Diagnostic::new(self.at(depth.1.expect("a bad depth is set")), message)
+                    .node(id)
+                    .field(format!("inputs.{}.queue.depth", name.value)),
             );
         }
         let mode = input
