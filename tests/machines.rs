@@ -887,6 +887,9 @@ fn roles_keep_to_their_keys(
     as_role: &dyn Fn(&str) -> dallebot::shm::net::Net,
 ) {
     let deploy = |run: &str| deploy_message(run, router, text).to_string().into_bytes();
+    // Each peer stays until the daemon has spoken: a session closed right after a put
+    // can drop it unsent (QUIC does).
+    let mut peers = Vec::new();
     for (role, run) in [
         ("daemon", "r00000000000000d1"),
         ("node", "r00000000000000d2"),
@@ -896,8 +899,10 @@ fn roles_keep_to_their_keys(
         std::thread::sleep(Duration::from_millis(300));
         p.put(&format!("dallebot-ctl/a/{run}"), deploy(run))
             .unwrap();
+        peers.push(p);
     }
     let said = wait_for_log(log, "r00000000000000d3");
+    drop(peers);
     assert!(
         said.contains("run `r00000000000000d3`: no coordinator"),
         "{said}"
