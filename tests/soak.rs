@@ -152,9 +152,10 @@ fn quic_with_mutual_tls_holds_the_soak_with_the_digest_of_plain_tcp() {
 }
 
 #[test]
-#[ignore = "zenoh 1.10.2's TLS link aborts the process under this load (eclipse-zenoh/zenoh#2557: \
-            concurrent read and write on one rustls stream); run it by hand to see whether a \
-            newer zenoh holds: DALLEBOT_SOAK_FRAMES=20000 cargo test --test soak -- --ignored"]
+#[ignore = "zenoh 1.10.2's TLS link fails under this load within seconds (a damaged frame, a \
+            stall, or an abort in rustls: eclipse-zenoh/zenoh#2557, concurrent read and write on \
+            one rustls stream); run it by hand to see whether a newer zenoh holds: \
+            DALLEBOT_SOAK_FRAMES=20000 cargo test --test soak -- --ignored"]
 fn tls_holds_the_soak() {
     let dir = tempfile::tempdir().unwrap();
     let (n, block) = (frames(), block());
