@@ -263,6 +263,10 @@ fn images_out_of_bounds_are_refused_with_the_reason() {
         ImageFormat::Png,
         &far,
     );
+    // A plan.json of an earlier, good run in the same folder goes.
+    let o = plan(&png, &out, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("plan.json").exists());
     let o = plan(&png, &out, &["--depth", path_str(&far)]);
     assert_clear_failure(
         &o,

@@ -100,8 +100,7 @@ fn three_machines_on_loopback_give_the_in_process_digest() {
 fn three_machines_over_quic_with_mutual_tls_give_the_in_process_digest() {
     let _one = one_at_a_time();
     let eps = endpoints();
-    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 20, "10ms")
-        .replace("[tcp/", "[quic/");
+    let text = quic_descriptor(&eps, 20, "10ms");
     let (dir, file) = descriptor_file(&text);
     let tls = certificates(dir.path(), true);
     let flags = [
@@ -488,6 +487,11 @@ fn peer_as(
     })
 }
 
+/// [`three_machine_descriptor`] with `quic/` endpoints.
+fn quic_descriptor(eps: &[String], ticks: u32, period: &str) -> String {
+    three_machine_descriptor([&eps[0], &eps[1], &eps[2]], ticks, period).replace("[tcp/", "[quic/")
+}
+
 /// A zenoh client of the daemon at `quic/{endpoint}` presenting `tls`.
 fn quic_client(
     endpoint: &str,
@@ -843,8 +847,7 @@ fn with_the_lab_password_file_strangers_cannot_connect_and_roles_keep_to_their_k
 fn with_role_certificates_strangers_cannot_connect_and_roles_keep_to_their_keys() {
     let _one = one_at_a_time();
     let eps = endpoints();
-    let text = three_machine_descriptor([&eps[0], &eps[1], &eps[2]], 100, "20ms")
-        .replace("[tcp/", "[quic/");
+    let text = quic_descriptor(&eps, 100, "20ms");
     let (dir, file) = descriptor_file(&text);
     let lab = dir.path().join("lab");
     let stranger = dir.path().join("stranger");

@@ -493,10 +493,19 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
         &dallebot_bridge::config::Config::default(),
     );
     let plan = serde_json::to_string_pretty(&p.plan).expect("a plan serialises");
-    let plan_path = dir.join(match checked {
-        Ok(_) => "plan.json",
-        Err(_) => "plan.refused.json",
-    });
+    let (name, stale) = match checked {
+        Ok(_) => ("plan.json", "plan.refused.json"),
+        Err(_) => ("plan.refused.json", "plan.json"),
+    };
+    // A plan of an earlier run in the same folder must not pass for this run's.
+    let stale = dir.join(stale);
+    match std::fs::remove_file(&stale) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(format!("cannot remove `{}`: {e}", stale.display()));
+        }
+        _ => {}
+    }
+    let plan_path = dir.join(name);
     std::fs::write(&plan_path, plan)
         .map_err(|e| format!("cannot write `{}`: {e}", plan_path.display()))?;
     let path = dir.join("report.html");

@@ -32,17 +32,12 @@ impl Role {
     const ALL: [Role; 3] = [Role::Coordinator, Role::Daemon, Role::Node];
 
     /// The role's name: its user in the password file, its files in a `--tls-dir`.
-    pub fn user(self) -> &'static str {
+    fn user(self) -> &'static str {
         match self {
             Role::Coordinator => "coordinator",
             Role::Daemon => "daemon",
             Role::Node => "node",
         }
-    }
-
-    /// The common name of the role's certificates.
-    pub fn common_name(self) -> String {
-        format!("dallebot-{}", self.user())
     }
 }
 
@@ -208,7 +203,10 @@ mod tests {
         let rules = access_control();
         for role in Role::ALL {
             assert!(rules.contains(&format!("usernames: [\"{}\"]", role.user())));
-            assert!(rules.contains(&format!("cert_common_names: [\"{}\"]", role.common_name())));
+            assert!(rules.contains(&format!(
+                "cert_common_names: [\"dallebot-{}\"]",
+                role.user()
+            )));
         }
     }
 
