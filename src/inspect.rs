@@ -1,6 +1,6 @@
 //! What `dallebot inspect` reports about a recording, for people and for scripts.
 
-use crate::record::Recording;
+use crate::record::{Damage, Recording, Verdict};
 use dallebot_shm::Time;
 use serde::Serialize;
 
@@ -25,8 +25,16 @@ pub struct Inspection {
     pub versions: std::collections::BTreeMap<String, String>,
     pub digest: String,
     pub messages: u64,
+    /// `ok`, `truncated` or `damaged`.
+    pub verdict: Verdict,
     pub truncated: bool,
     pub truncation: Option<String>,
+    /// What could not be read, in file order.
+    pub damage: Vec<Damage>,
+    /// How many messages the file's summary says it holds, when it has one.
+    pub messages_expected: Option<u64>,
+    /// Messages the file should hold and does not give back, when known.
+    pub messages_lost: Option<u64>,
     pub replayable: bool,
     pub drops: std::collections::BTreeMap<String, u64>,
     pub streams: Vec<StreamInfo>,
@@ -42,9 +50,13 @@ pub fn inspect(rec: &Recording) -> Inspection {
         versions: rec.versions.clone(),
         digest: rec.digest(),
         messages: rec.messages(),
+        verdict: rec.verdict(),
         truncated: rec.truncated,
         truncation: rec.truncation.clone(),
-        replayable: rec.drops.is_empty() && !rec.truncated,
+        damage: rec.damage.clone(),
+        messages_expected: rec.expected_messages,
+        messages_lost: rec.messages_lost(),
+        replayable: rec.drops.is_empty() && rec.verdict() == Verdict::Ok,
         drops: rec.drops.clone(),
         streams: rec
             .streams
@@ -67,6 +79,19 @@ impl std::fmt::Display for Inspection {
         writeln!(f, "dataflow   {} (seed {})", self.dataflow, self.seed)?;
         if !self.overrides.is_empty() {
             writeln!(f, "overrides  {}", self.overrides.join(" "))?;
+        }
+        if self.verdict == Verdict::Damaged {
+            let lost = self
+                .messages_lost
+                .map_or("an unknown number of".to_owned(), |n| n.to_string());
+            writeln!(
+                f,
+                "DAMAGED    {} messages recovered, {lost} lost; reading resumed after each damage:",
+                self.messages
+            )?;
+            for d in &self.damage {
+                writeln!(f, "           {}", d.what)?;
+            }
         }
         if self.truncated {
             writeln!(

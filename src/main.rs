@@ -61,8 +61,19 @@ fn main() -> ExitCode {
             } else {
                 eprintln!("error: {e:#}");
             }
-            ExitCode::from(2)
+            ExitCode::from(exit_code(&e))
         }
+    }
+}
+
+/// 2 for bad input or a failed run; a recording that is truncated (3) or damaged (4) says so,
+/// so that a script tells a broken file from a divergent run (1).
+fn exit_code(e: &anyhow::Error) -> u8 {
+    use dallebot::{record::RecordError, replay::ReplayError};
+    match (e.downcast_ref(), e.downcast_ref()) {
+        (Some(RecordError::Damaged { .. }), _) | (_, Some(ReplayError::Damaged(_))) => 4,
+        (_, Some(ReplayError::Truncated(_))) => 3,
+        _ => 2,
     }
 }
 
@@ -79,7 +90,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         }),
         Command::Daemon(args) => done(processes::daemon(args)),
         Command::Replay(args) => recording::replay(args),
-        Command::Inspect(args) => done(recording::inspect(args)),
+        Command::Inspect(args) => recording::inspect(args),
         Command::Plan(args) => done(plan::plan(args)),
         Command::Scene(args) => done(figures::scene(args)),
         Command::Eval(args) => done(figures::eval(args)),

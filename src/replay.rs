@@ -26,6 +26,10 @@ pub enum ReplayError {
         "the recording is truncated ({0}); --check needs a complete recording (inspect shows what was recovered)"
     )]
     Truncated(String),
+    #[error(
+        "the recording is damaged ({0}); --check needs a whole recording (inspect shows what was recovered)"
+    )]
+    Damaged(String),
     #[error(transparent)]
     Run(#[from] RunError),
 }
@@ -36,7 +40,7 @@ pub struct ReplayOptions {
     pub replace: Vec<String>,
     /// Applied after the recording's own overrides.
     pub overrides: Vec<Override>,
-    /// Refuse recordings that cannot be compared (truncated, lossy drops).
+    /// Refuse recordings that cannot be compared (damaged, truncated, lossy drops).
     pub for_check: bool,
     pub chaos: Option<u64>,
     pub progress: bool,
@@ -80,6 +84,13 @@ pub fn replay(
     options: &ReplayOptions,
 ) -> Result<(Dataflow, RunReport), ReplayError> {
     if options.for_check {
+        if let Some(first) = rec.damage.first() {
+            let more = match rec.damage.len() {
+                1 => String::new(),
+                n => format!(", and {} more", n - 1),
+            };
+            return Err(ReplayError::Damaged(format!("{}{more}", first.what)));
+        }
         if let Some(why) = &rec.truncation {
             return Err(ReplayError::Truncated(why.clone()));
         }

@@ -5,7 +5,8 @@ use common::*;
 
 fn inspect_json(rec: &std::path::Path) -> serde_json::Value {
     let o = dallebot(&["inspect", path_str(rec), "--json"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    // 3 and 4 say truncated and damaged; the JSON is printed either way.
+    assert!(matches!(o.status.code(), Some(0 | 3 | 4)), "{}", stderr(&o));
     serde_json::from_str(&stdout(&o)).expect("inspect --json prints JSON")
 }
 
@@ -111,8 +112,9 @@ fn a_truncated_recording_is_read_up_to_its_last_complete_chunk() {
         "{recovered}"
     );
 
+    assert_eq!(j["verdict"], "truncated");
     let o = dallebot(&["inspect", path_str(&cut)]);
-    assert!(o.status.success());
+    assert_eq!(o.status.code(), Some(3), "truncated");
     assert!(
         stdout(&o).contains(&format!("TRUNCATED  {recovered} messages recovered")),
         "{}",
@@ -121,6 +123,7 @@ fn a_truncated_recording_is_read_up_to_its_last_complete_chunk() {
 
     let o = dallebot(&["replay", path_str(&cut), "--check"]);
     assert_clear_failure(&o, &["truncated", "complete recording"]);
+    assert_eq!(o.status.code(), Some(3), "truncated, not divergent");
 }
 
 #[test]

@@ -140,9 +140,11 @@ impl Envelope {
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Envelope, CodecError> {
         let (envelope, used): (Envelope, usize) =
-            bincode::serde::decode_from_slice(bytes, config()).map_err(|e| CodecError::Decode {
-                type_name: "Envelope".into(),
-                reason: e.to_string(),
+            bincode::serde::decode_from_slice(bytes, decode_config()).map_err(|e| {
+                CodecError::Decode {
+                    type_name: "Envelope".into(),
+                    reason: e.to_string(),
+                }
             })?;
         if used != bytes.len() {
             return Err(CodecError::Decode {
@@ -233,6 +235,19 @@ fn config() -> bincode::config::Configuration {
     bincode::config::standard()
 }
 
+/// The most bytes a decoded value may claim. Bincode allocates a string or byte buffer at the
+/// length its prefix says before reading it, so a damaged or hostile message could otherwise
+/// ask for any amount; beyond this it is refused. Larger than any frame a host carries.
+pub const MAX_DECODED_BYTES: usize = 1 << 30;
+
+fn decode_config() -> bincode::config::Configuration<
+    bincode::config::LittleEndian,
+    bincode::config::Varint,
+    bincode::config::Limit<MAX_DECODED_BYTES>,
+> {
+    config().with_limit::<MAX_DECODED_BYTES>()
+}
+
 pub fn encode<P: Payload>(payload: &P) -> Result<EncodedPayload, CodecError> {
     Ok(EncodedPayload {
         type_name: P::TYPE_NAME,
@@ -258,8 +273,8 @@ pub fn bincode_decode<T: DeserializeOwned>(bytes: &[u8], type_name: &str) -> Res
         type_name: type_name.into(),
         reason,
     };
-    let (value, used) =
-        bincode::serde::decode_from_slice(bytes, config()).map_err(|e| err(e.to_string()))?;
+    let (value, used) = bincode::serde::decode_from_slice(bytes, decode_config())
+        .map_err(|e| err(e.to_string()))?;
     if used != bytes.len() {
         return Err(err(format!("{} trailing bytes", bytes.len() - used)));
     }
@@ -276,6 +291,33 @@ pub fn content_hash(bytes: &[u8]) -> [u8; 16] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lengths_that_claim_more_than_a_message_can_hold_are_refused_not_allocated() {
+        let empty = EncodedPayload {
+            type_name: "empty",
+            type_version: 1,
+            bytes: Vec::new(),
+        };
+        let env = Envelope::new("a/b", 0, Time::ZERO, empty);
+        let good = env.to_bytes();
+        assert_eq!(Envelope::from_bytes(&good).unwrap(), env);
+        // Varint 253 announces a u64; 2^60 bytes of payload, then of stream name.
+        let huge: Vec<u8> = std::iter::once(253)
+            .chain((1u64 << 60).to_le_bytes())
+            .collect();
+        assert_eq!(
+            *good.last().unwrap(),
+            0,
+            "the empty payload's length ends the envelope"
+        );
+        let payload = [&good[..good.len() - 1], &huge].concat();
+        let stream = [&huge[..], &good[1..]].concat();
+        for bytes in [payload, stream] {
+            let e = Envelope::from_bytes(&bytes).unwrap_err().to_string();
+            assert!(e.contains("Envelope"), "{e}");
+        }
+    }
 
     #[test]
     fn time_orders_by_t_then_iteration() {

@@ -3,7 +3,7 @@
 use super::overrides;
 use anyhow::{Context, Result};
 use dallebot::inspect;
-use dallebot::record::Recording;
+use dallebot::record::{Recording, Verdict};
 use dallebot::replay::{self, ReplayOptions};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -39,6 +39,14 @@ pub fn replay(args: ReplayArgs) -> Result<ExitCode> {
         progress: std::io::stderr().is_terminal(),
         ..ReplayOptions::default()
     };
+    if !check && rec.verdict() != Verdict::Ok {
+        eprintln!(
+            "warning: {} is {}: the replay feeds what could be read ({} messages)",
+            recording.display(),
+            rec.verdict(),
+            rec.messages()
+        );
+    }
     let (df, report) = replay::replay(&rec, &registry, &options)
         .with_context(|| format!("replaying {}", recording.display()))?;
     for id in replay::world_nodes(&df, &registry) {
@@ -75,7 +83,9 @@ pub struct InspectArgs {
     json: bool,
 }
 
-pub fn inspect(args: InspectArgs) -> Result<()> {
+/// Exit 0 for a whole recording, 3 for a truncated one, 4 for a damaged one (what could be
+/// read is shown either way).
+pub fn inspect(args: InspectArgs) -> Result<ExitCode> {
     let rec = Recording::open(&args.recording)?;
     let info = inspect::inspect(&rec);
     if args.json {
@@ -83,5 +93,9 @@ pub fn inspect(args: InspectArgs) -> Result<()> {
     } else {
         print!("{info}");
     }
-    Ok(())
+    Ok(ExitCode::from(match rec.verdict() {
+        Verdict::Ok => 0,
+        Verdict::Truncated => 3,
+        Verdict::Damaged => 4,
+    }))
 }

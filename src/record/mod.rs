@@ -2,12 +2,11 @@
 //! chunks, and the descriptor, parameters, seed and versions as metadata at the start (so
 //! that a recording cut off by a crash still says what it is).
 //!
-//! A reader recovers everything up to the last complete chunk of a truncated file.
+//! The reader ([`read`]) trusts nothing in the file: it recovers what a truncated or damaged
+//! recording still holds and says which it is.
 
 use crate::dataflow::{Dataflow, params_json};
-use crate::digest::{StreamDigest, run_digest};
 use crate::executor::{Message, RunReport, Tap};
-use dallebot_shm::Envelope;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -22,6 +21,9 @@ const RUN_METADATA: &str = "dallebot.run";
 const SUMMARY_METADATA: &str = "dallebot.summary";
 const FORMAT_VERSION: &str = "1";
 
+mod read;
+pub use read::{Damage, MAX_CHUNK_BYTES, RecordedStream, Recording, Verdict};
+
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     // The cause is in the message, not also a `source()`: printed as a chain it would
@@ -34,6 +36,8 @@ pub enum RecordError {
     },
     #[error("{path}: not a dallebot recording: {reason}")]
     NotARecording { path: PathBuf, reason: String },
+    #[error("{path}: the recording is damaged: {reason}")]
+    Damaged { path: PathBuf, reason: String },
     #[error("{path}: writing the recording failed: {error}")]
     Mcap {
         path: PathBuf,
@@ -262,225 +266,5 @@ impl Recorder {
         }
         s.writer.finish().map_err(mcap_err)?;
         Ok(())
-    }
-}
-
-/// The length of the prefix of an MCAP file made of whole top-level records, and why the
-/// rest was cut off. The reader is only ever given whole records: a cut-off length field
-/// would otherwise reach its arithmetic unchecked.
-fn whole_records(bytes: &[u8]) -> (usize, Option<String>) {
-    const DATA_END: u8 = 0x0F;
-    let mut at = mcap::MAGIC.len();
-    while at < bytes.len() {
-        let Some(head) = bytes.get(at..at + 9) else {
-            return (at, Some(format!("a record header is cut off at byte {at}")));
-        };
-        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
-        let available = (bytes.len() - at - 9) as u64;
-        if len > available {
-            return (
-                at,
-                Some(format!(
-                    "the record at byte {at} claims {len} bytes, only {available} remain"
-                )),
-            );
-        }
-        if head[0] == DATA_END {
-            // The summary after the data section is not needed for a linear read.
-            return (bytes.len(), None);
-        }
-        at += 9 + len as usize;
-    }
-    (at, None)
-}
-
-/// One stream of a recording.
-#[derive(Clone, Debug)]
-pub struct RecordedStream {
-    pub name: String,
-    pub type_name: String,
-    pub messages: Vec<Message>,
-    pub digest: StreamDigest,
-}
-
-/// A recording read back.
-#[derive(Clone, Debug)]
-pub struct Recording {
-    pub path: PathBuf,
-    pub name: String,
-    pub seed: u64,
-    pub descriptor: String,
-    pub overrides: Vec<String>,
-    pub params: serde_json::Value,
-    pub versions: BTreeMap<String, String>,
-    /// In channel order (the dataflow's stream order).
-    pub streams: Vec<RecordedStream>,
-    /// The file ended before its data end record: a crash or a copy cut short.
-    pub truncated: bool,
-    /// Why reading stopped early, when truncated.
-    pub truncation: Option<String>,
-    /// Lossy-input drops the run reported, by `node.input`.
-    pub drops: BTreeMap<String, u64>,
-    /// The digest the run itself reported (absent when truncated).
-    pub reported_digest: Option<String>,
-}
-
-/// What a pass over a recording's records found so far.
-#[derive(Default)]
-struct Scanned {
-    run: Option<BTreeMap<String, String>>,
-    summary: Option<BTreeMap<String, String>>,
-    profile_ok: bool,
-    /// Channel id to index in `streams`.
-    channels: BTreeMap<u16, usize>,
-    streams: Vec<RecordedStream>,
-    complete: bool,
-    truncation: Option<String>,
-}
-
-impl Scanned {
-    /// Takes one record in: true at the data end; an error says why the file is not a
-    /// recording.
-    fn take(&mut self, record: mcap::records::Record) -> Result<bool, String> {
-        use mcap::records::Record;
-        match record {
-            Record::Header(h) => self.profile_ok = h.profile == PROFILE,
-            Record::Metadata(m) if m.name == RUN_METADATA => self.run = Some(m.metadata),
-            Record::Metadata(m) if m.name == SUMMARY_METADATA => self.summary = Some(m.metadata),
-            Record::Channel(c) => {
-                if c.message_encoding != MESSAGE_ENCODING {
-                    return Err(format!(
-                        "channel `{}` has message encoding `{}`",
-                        c.topic, c.message_encoding
-                    ));
-                }
-                if let std::collections::btree_map::Entry::Vacant(slot) = self.channels.entry(c.id)
-                {
-                    slot.insert(self.streams.len());
-                    self.streams.push(RecordedStream {
-                        name: c.topic.clone(),
-                        type_name: c.metadata.get("type").cloned().unwrap_or_default(),
-                        messages: Vec::new(),
-                        digest: StreamDigest::default(),
-                    });
-                }
-            }
-            Record::Message { header, data } => {
-                let Some(&k) = self.channels.get(&header.channel_id) else {
-                    return Err(format!(
-                        "a message on unknown channel {}",
-                        header.channel_id
-                    ));
-                };
-                let stream = &mut self.streams[k];
-                let env = Envelope::from_bytes(&data).map_err(|e| {
-                    format!("message {} of `{}`: {e}", header.sequence, stream.name)
-                })?;
-                stream.digest.update(&env);
-                stream.messages.push(Arc::new(env));
-            }
-            Record::DataEnd(_) => {
-                self.complete = true;
-                return Ok(true);
-            }
-            _ => {}
-        }
-        Ok(false)
-    }
-}
-
-impl Recording {
-    pub fn open(path: &Path) -> Result<Recording, RecordError> {
-        let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
-            path: path.to_owned(),
-            what: "cannot read the recording",
-            error: source,
-        })?;
-        Recording::parse(path, &bytes)
-    }
-
-    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Recording, RecordError> {
-        let not = |reason: String| RecordError::NotARecording {
-            path: path.to_owned(),
-            reason,
-        };
-        if !bytes.starts_with(mcap::MAGIC) {
-            return Err(not("it does not start with the MCAP magic bytes".into()));
-        }
-        let (whole, cut) = whole_records(bytes);
-        let reader = mcap::read::ChunkFlattener::new_with_options(
-            &bytes[..whole],
-            enumset::enum_set!(mcap::read::Options::IgnoreEndMagic),
-        )
-        .map_err(|e| not(e.to_string()))?;
-        let mut found = Scanned {
-            truncation: cut,
-            ..Scanned::default()
-        };
-        for record in reader {
-            match record {
-                Ok(r) => {
-                    if found.take(r).map_err(not)? {
-                        break;
-                    }
-                }
-                Err(e) => {
-                    found.truncation = Some(e.to_string());
-                    break;
-                }
-            }
-        }
-        let Scanned {
-            run,
-            summary,
-            profile_ok,
-            streams,
-            complete,
-            truncation,
-            ..
-        } = found;
-        if !profile_ok {
-            return Err(not(format!("its MCAP profile is not `{PROFILE}`")));
-        }
-        let run = run.ok_or_else(|| not("it has no `dallebot.run` metadata".into()))?;
-        let get = |k: &str| run.get(k).cloned().unwrap_or_default();
-        let summary = summary.unwrap_or_default();
-        Ok(Recording {
-            path: path.to_owned(),
-            name: get("name"),
-            seed: get("seed")
-                .parse()
-                .map_err(|_| not("its seed is not a number".into()))?,
-            descriptor: get("descriptor"),
-            overrides: serde_json::from_str(&get("overrides")).unwrap_or_default(),
-            params: serde_json::from_str(&get("params")).unwrap_or_default(),
-            versions: serde_json::from_str(&get("versions")).unwrap_or_default(),
-            streams,
-            truncated: !complete,
-            truncation: if complete {
-                None
-            } else {
-                Some(
-                    truncation.unwrap_or_else(|| "the file ends before its data end record".into()),
-                )
-            },
-            drops: summary
-                .get("drops")
-                .and_then(|d| serde_json::from_str(d).ok())
-                .unwrap_or_default(),
-            reported_digest: summary.get("digest").cloned(),
-        })
-    }
-
-    pub fn messages(&self) -> u64 {
-        self.streams.iter().map(|s| s.digest.messages).sum()
-    }
-
-    pub fn digest(&self) -> String {
-        run_digest(self.streams.iter().map(|s| (s.name.as_str(), &s.digest)))
-    }
-
-    pub fn stream(&self, name: &str) -> Option<&RecordedStream> {
-        self.streams.iter().find(|s| s.name == name)
     }
 }
