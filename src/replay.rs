@@ -1,7 +1,7 @@
 //! Replay: run a recording's graph again, with chosen nodes replaced by their recorded
 //! outputs, and find the first message where the new run and the recording differ.
 
-use crate::dataflow::{Dataflow, Override};
+use crate::dataflow::{Dataflow, Override, Source};
 use crate::diagnostic::Diagnostics;
 use crate::executor::{self, RunError, RunOptions, RunReport};
 use crate::record::Recording;
@@ -63,7 +63,28 @@ pub fn dataflow(
         .map_err(ReplayError::Descriptor)?;
     df.seed = rec.seed;
     df.name = rec.name.clone();
+    if rec.stopped || rec.reported_digest.is_none() {
+        end_timers_where_recorded(&mut df, rec);
+    }
     Ok(df)
+}
+
+/// A run that was stopped (or failed) ended its timers early: each timer of the replay ticks
+/// up to its last recorded tick and no further. Ticks after it gave no message, so the
+/// replay's streams are the recording's (and an unbounded timer does not run forever).
+fn end_timers_where_recorded(df: &mut Dataflow, rec: &Recording) {
+    for node in &mut df.nodes {
+        let Some(Source::Timer { period, count }) = node.source else {
+            continue;
+        };
+        let ticks = (0..node.spec.outputs.len())
+            .filter_map(|o| rec.stream(&node.stream(o))?.messages.last())
+            .map(|m| m.header.time.t / period + 1)
+            .max()
+            .unwrap_or(0);
+        let count = Some(count.map_or(ticks, |c| c.min(ticks)));
+        node.source = Some(Source::Timer { period, count });
+    }
 }
 
 /// The nodes a replay takes from the recording by itself: sources of the world, such as a

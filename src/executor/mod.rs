@@ -75,6 +75,8 @@ pub struct RunReport {
     /// `(node.input, dropped messages)` for lossy inputs that dropped any.
     pub drops: Vec<(String, u64)>,
     pub elapsed: Duration,
+    /// The run was asked to stop (Ctrl-C) and its sources ended early.
+    pub stopped: bool,
 }
 
 impl RunReport {
@@ -103,6 +105,7 @@ impl RunReport {
             digest,
             drops,
             elapsed: started.elapsed(),
+            stopped: false,
         }
     }
 
@@ -285,12 +288,9 @@ pub fn run(
         let _ = m.join();
     }
     let (per_node, drops) = joined?;
-    Ok(RunReport::new(
-        df,
-        per_node.into_iter().flatten(),
-        drops,
-        started,
-    ))
+    let mut report = RunReport::new(df, per_node.into_iter().flatten(), drops, started);
+    report.stopped = stop.load(Ordering::Relaxed);
+    Ok(report)
 }
 
 /// Each output's subscribers and each input's receiver: one channel per edge. Edges into
@@ -327,9 +327,14 @@ fn channels(
     (subscribers, receivers)
 }
 
-/// The tap on a thread of its own: node threads never wait for a recorder's disk.
+/// Messages that may wait for the tap. Beyond this the nodes wait for the recorder: a
+/// producer faster than the disk is slowed down, never buffered without bound.
+const TAP_DEPTH: usize = 1024;
+
+/// The tap on a thread of its own: node threads wait for a recorder's disk only when it falls
+/// [`TAP_DEPTH`] messages behind.
 fn spawn_tap(mut tap: Box<dyn Tap>) -> (Sender<(usize, Message)>, std::thread::JoinHandle<()>) {
-    let (tx, rx) = crossbeam_channel::unbounded::<(usize, Message)>();
+    let (tx, rx) = crossbeam_channel::bounded::<(usize, Message)>(TAP_DEPTH);
     let handle = std::thread::Builder::new()
         .name("dallebot-tap".into())
         .spawn(move || {

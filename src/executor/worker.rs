@@ -36,6 +36,19 @@ impl InputState {
         self.spec.trigger != Trigger::Latched
     }
 
+    /// A lossless trigger input holding its queue depth of messages, the earliest of which it
+    /// has already passed: it is not read again until the node has reacted to some of them,
+    /// so the sender waits (the back-pressure `depth` promises) instead of this queue
+    /// growing while the node waits on another input. It never holds back a reaction: its
+    /// frontier is past its earliest message.
+    fn holds_enough(&self) -> bool {
+        self.is_trigger()
+            && self.spec.feedback.is_none()
+            && self.spec.mode == QueueMode::Lossless
+            && self.queue.len() >= self.spec.depth
+            && self.queue.front().is_some_and(|(t, _)| self.frontier > *t)
+    }
+
     fn deliver_time(&self, t: Time) -> Time {
         if self.spec.feedback.is_some() {
             t.next_iteration()
@@ -377,7 +390,7 @@ impl Worker {
     /// Blocks until at least one input has news, then takes everything that is there.
     fn receive(&mut self, inputs: &mut [InputState], last: Option<Time>) -> Result<(), NodeExit> {
         let open: Vec<usize> = (0..inputs.len())
-            .filter(|&k| !inputs[k].ended() && inputs[k].rx.is_some())
+            .filter(|&k| !inputs[k].ended() && inputs[k].rx.is_some() && !inputs[k].holds_enough())
             .collect();
         if open.is_empty() {
             // Everything ended but the watermark is not END: cannot happen, all inputs at END
@@ -404,7 +417,7 @@ impl Worker {
                     }
                 };
                 self.accept(&mut inputs[k], event, last)?;
-                if inputs[k].ended() {
+                if inputs[k].ended() || inputs[k].holds_enough() {
                     break;
                 }
             }

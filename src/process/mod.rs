@@ -99,7 +99,10 @@ pub fn run(
         local::coordinate_local(c, tap)
     };
     let _ = Domain::remove(&placement::domain_id(&run, place.coordinator.as_deref()));
-    result
+    result.map(|mut report| {
+        report.stopped = options.stop_requested();
+        report
+    })
 }
 
 /// One run being coordinated: what runs, under which id, where each node runs, and how.

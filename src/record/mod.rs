@@ -48,7 +48,8 @@ pub enum RecordError {
 pub struct RecordOptions {
     /// Target size of a compressed chunk; a crash loses at most the chunk being written.
     pub chunk_size: u64,
-    /// A chunk is also closed when it is this old, so a slow stream is not held in memory.
+    /// No message waits longer than this to reach the file, even when nothing else is being
+    /// written: a crash or `kill -9` loses at most this much of the run.
     pub flush_every: std::time::Duration,
 }
 
@@ -64,9 +65,21 @@ impl Default for RecordOptions {
 struct WriterState {
     writer: mcap::Writer<BufWriter<File>>,
     channels: Vec<u16>,
-    last_flush: Instant,
-    flush_every: std::time::Duration,
+    /// When the oldest message not yet on disk was written.
+    pending_since: Option<Instant>,
     error: Option<mcap::McapError>,
+}
+
+impl WriterState {
+    /// Closes the chunk being written and hands it to the file.
+    fn flush(&mut self) {
+        if self.error.is_none()
+            && let Err(e) = self.writer.flush()
+        {
+            self.error = Some(e);
+        }
+        self.pending_since = None;
+    }
 }
 
 /// Writes a run to an MCAP file. Use [`Recorder::tap`] as the executor's tap, then
@@ -74,6 +87,31 @@ struct WriterState {
 pub struct Recorder {
     path: PathBuf,
     state: Arc<Mutex<WriterState>>,
+    /// Dropping the sender stops the flusher.
+    flusher: Option<(crossbeam_channel::Sender<()>, std::thread::JoinHandle<()>)>,
+}
+
+/// Closes the chunk being written once its oldest message is nearly `every` old; it looks
+/// five times per `every`, so no message waits longer than `every`.
+fn spawn_flusher(
+    state: Arc<Mutex<WriterState>>,
+    every: std::time::Duration,
+) -> (crossbeam_channel::Sender<()>, std::thread::JoinHandle<()>) {
+    let (stop, stopped) = crossbeam_channel::bounded::<()>(0);
+    let look = every / 5;
+    let handle = std::thread::Builder::new()
+        .name("dallebot-flush".into())
+        .spawn(move || {
+            while let Err(crossbeam_channel::RecvTimeoutError::Timeout) = stopped.recv_timeout(look)
+            {
+                let mut s = state.lock().expect("recorder lock");
+                if s.pending_since.is_some_and(|t| t.elapsed() + look >= every) {
+                    s.flush();
+                }
+            }
+        })
+        .expect("spawn the recorder's flusher");
+    (stop, handle)
 }
 
 struct RecorderTap(Arc<Mutex<WriterState>>);
@@ -91,15 +129,14 @@ impl Tap for RecorderTap {
             log_time: wall_nanos(),
             publish_time: message.header.time.t,
         };
-        let mut result = s
+        match s
             .writer
-            .write_to_known_channel(&header, &message.to_bytes());
-        if result.is_ok() && s.last_flush.elapsed() >= s.flush_every {
-            result = s.writer.flush();
-            s.last_flush = Instant::now();
-        }
-        if let Err(e) = result {
-            s.error = Some(e);
+            .write_to_known_channel(&header, &message.to_bytes())
+        {
+            Ok(()) => {
+                s.pending_since.get_or_insert_with(Instant::now);
+            }
+            Err(e) => s.error = Some(e),
         }
     }
 }
@@ -221,15 +258,16 @@ impl Recorder {
         let channels = add_channels(&mut writer, df).map_err(mcap_err)?;
         // Channels and metadata reach the disk before any message.
         writer.flush().map_err(mcap_err)?;
+        let state = Arc::new(Mutex::new(WriterState {
+            writer,
+            channels,
+            pending_since: None,
+            error: None,
+        }));
         Ok(Recorder {
             path: path.to_owned(),
-            state: Arc::new(Mutex::new(WriterState {
-                writer,
-                channels,
-                last_flush: Instant::now(),
-                flush_every: options.flush_every,
-                error: None,
-            })),
+            flusher: Some(spawn_flusher(state.clone(), options.flush_every)),
+            state,
         })
     }
 
@@ -238,11 +276,15 @@ impl Recorder {
     }
 
     /// Writes the run's summary and closes the file.
-    pub fn finish(self, report: Option<&RunReport>) -> Result<(), RecordError> {
+    pub fn finish(mut self, report: Option<&RunReport>) -> Result<(), RecordError> {
         let mcap_err = |source| RecordError::Mcap {
             path: self.path.clone(),
             error: source,
         };
+        if let Some((stop, flusher)) = self.flusher.take() {
+            drop(stop);
+            let _ = flusher.join();
+        }
         let mut s = self.state.lock().expect("recorder lock");
         if let Some(e) = s.error.take() {
             return Err(mcap_err(e));
@@ -256,6 +298,7 @@ impl Recorder {
                     metadata: BTreeMap::from([
                         ("digest".to_owned(), r.digest.clone()),
                         ("messages".to_owned(), r.messages().to_string()),
+                        ("stopped".to_owned(), r.stopped.to_string()),
                         (
                             "drops".to_owned(),
                             serde_json::to_string(&drops).expect("json"),

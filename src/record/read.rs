@@ -87,8 +87,10 @@ pub struct Recording {
     pub expected_messages: Option<u64>,
     /// Lossy-input drops the run reported, by `node.input`.
     pub drops: BTreeMap<String, u64>,
-    /// The digest the run itself reported (absent when truncated).
+    /// The digest the run itself reported (absent when truncated or when the run failed).
     pub reported_digest: Option<String>,
+    /// The run was stopped (Ctrl-C): its timers ended where the recording ends.
+    pub stopped: bool,
 }
 
 /// A top-level record: its opcode, where it starts, and where its body lies.
@@ -633,6 +635,7 @@ impl Recording {
                 .and_then(|d| serde_json::from_str(d).ok())
                 .unwrap_or_default(),
             reported_digest: summary.get("digest").cloned(),
+            stopped: summary.get("stopped").is_some_and(|s| s == "true"),
         })
     }
 
