@@ -44,6 +44,7 @@ fn sources(r: &mut Registry) {
             kind: ParamKind::Float,
             default: None,
             doc: "the number to emit",
+            bounds: None,
         }],
         build: |p| Ok(Box::new(Constant(p.f64("value")?))),
     });
@@ -68,6 +69,7 @@ fn arithmetic(r: &mut Registry) {
             kind: ParamKind::Float,
             default: Some("0".into()),
             doc: "added after scaling",
+            bounds: None,
         }],
         build: |p| {
             Ok(Box::new(Scale {
@@ -111,6 +113,7 @@ fn feedback(r: &mut Registry) {
             kind: ParamKind::Float,
             default: Some("1e-9".into()),
             doc: "relative error |guess^2 - value| / value at which the estimate is final",
+            bounds: Some((1e-15, 1.0)),
         }],
         build: |p| {
             let tolerance = p.f64("tolerance")?;
@@ -133,6 +136,7 @@ fn checks_and_sinks(r: &mut Registry) {
             kind: ParamKind::Int,
             default: Some("0".into()),
             doc: "microseconds to spend on each message (a slow consumer)",
+            bounds: Some((0.0, 1e6)),
         }],
         build: |p| {
             let pause = u64::try_from(p.i64("pause_us")?)
@@ -153,6 +157,7 @@ fn checks_and_sinks(r: &mut Registry) {
             kind: ParamKind::Bool,
             default: Some("false".into()),
             doc: "print nothing",
+            bounds: None,
         }],
         build: |p: &Params| {
             Ok(Box::new(Log {

@@ -135,6 +135,33 @@ pub struct ParamSpec {
     /// own default (`Params::default()`), so that the two cannot drift apart.
     pub default: Option<Cow<'static, str>>,
     pub doc: &'static str,
+    /// The least and greatest value a number may take; `validate` refuses others.
+    pub bounds: Option<(f64, f64)>,
+}
+
+impl ParamSpec {
+    /// Bounds the parameter's value to `lo..=hi`: what the algorithm can do in reasonable
+    /// time and memory, or what its meaning allows.
+    pub fn within(mut self, lo: f64, hi: f64) -> ParamSpec {
+        self.bounds = Some((lo, hi));
+        self
+    }
+
+    /// Why `value` is outside the bounds, if it is.
+    pub fn out_of_bounds(&self, value: &ParamValue) -> Option<String> {
+        let (lo, hi) = self.bounds?;
+        let v = match value {
+            ParamValue::Int(v) => *v as f64,
+            ParamValue::Float(v) => *v,
+            _ => return None,
+        };
+        (!(lo..=hi).contains(&v)).then(|| {
+            format!(
+                "`{value}` is out of range: `{}` is from {lo} to {hi}",
+                self.name
+            )
+        })
+    }
 }
 
 /// A resolved parameter value.

@@ -328,9 +328,17 @@ impl<'a> Validator<'a> {
                 }
             };
             match p.kind.parse(&text) {
-                Ok(value) => {
-                    params.insert(p.name.to_owned(), value);
-                }
+                Ok(value) => match p.out_of_bounds(&value) {
+                    None => {
+                        params.insert(p.name.to_owned(), value);
+                    }
+                    Some(why) => self.push(
+                        Diagnostic::new(at, why)
+                            .node(id)
+                            .field(format!("params.{}", p.name))
+                            .help(p.doc),
+                    ),
+                },
                 Err(why) => self.push(
                     Diagnostic::new(at, why)
                         .node(id)
@@ -533,6 +541,40 @@ mod tests {
             e.contains("a node with inputs cannot also be a source"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn numbers_out_of_bounds_are_refused_with_the_range_and_what_the_number_means() {
+        // A margin of 10000 px once took 5 GB and a minute before anything said so.
+        let text =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/dataflow.yaml")).unwrap();
+        let o = [
+            Override::parse("prompt.movable_margin=10000").unwrap(),
+            Override::parse("imagine.count=0").unwrap(),
+        ];
+        let e = Dataflow::from_text("dataflow.yaml", &text, &crate::registry(), &o)
+            .expect_err("out of bounds")
+            .to_string();
+        assert!(
+            e.contains("`--set prompt.movable_margin=10000`: node `prompt`, field `params.movable_margin`: `10000` is out of range: `movable_margin` is from 0 to 256"),
+            "{e}"
+        );
+        assert!(
+            e.contains("pixels by which movable objects are grown"),
+            "{e}"
+        );
+        assert!(e.contains("`count` is from 1 to 64"), "{e}");
+    }
+
+    #[test]
+    fn every_default_is_within_its_bounds() {
+        for spec in crate::registry().specs() {
+            for p in &spec.params {
+                let Some(default) = &p.default else { continue };
+                let value = p.kind.parse(default).unwrap();
+                assert_eq!(p.out_of_bounds(&value), None, "{}.{}", spec.name, p.name);
+            }
+        }
     }
 
     #[test]

@@ -144,26 +144,28 @@ impl Mask {
 
     /// The mask grown by `r` pixels (Euclidean disc), clipped to a `w` x `h` image.
     pub fn dilate(&self, r: u32, w: u32, h: u32) -> Mask {
-        let r = r as i64;
+        // Beyond the image's extent a larger disc adds nothing.
+        let r = (r as i64).min(w as i64 + h as i64);
         let x0 = (self.x as i64 - r).max(0) as u32;
         let y0 = (self.y as i64 - r).max(0) as u32;
         let x1 = ((self.x + self.width) as i64 + r).min(w as i64) as u32;
         let y1 = ((self.y + self.height) as i64 + r).min(h as i64) as u32;
-        let disc: Vec<(i64, i64)> = (-r..=r)
-            .flat_map(|a| (-r..=r).map(move |b| (a, b)))
-            .filter(|(a, b)| a * a + b * b <= r * r)
-            .collect();
+        // The disc as one run per row: (row offset, half width), memory O(r) not O(r²).
+        let rows: Vec<(i64, i64)> = (-r..=r).map(|b| (b, (r * r - b * b).isqrt())).collect();
         let boundary = self.boundary();
         let mut out = Mask::from_box(x0, y0, x1 - x0, y1 - y0, |u, v| {
             self.get(u as i64, v as i64)
         });
         for (u, v) in boundary {
-            for (a, b) in &disc {
-                let (pu, pv) = (u as i64 + a, v as i64 + b);
-                if pu >= x0 as i64 && pv >= y0 as i64 && pu < x1 as i64 && pv < y1 as i64 {
-                    let k = ((pv as u32 - y0) * out.width + (pu as u32 - x0)) as usize;
-                    out.data[k] = 1;
+            for &(b, half) in &rows {
+                let pv = v as i64 + b;
+                if pv < y0 as i64 || pv >= y1 as i64 {
+                    continue;
                 }
+                let from = (u as i64 - half).max(x0 as i64) as u32 - x0;
+                let to = (u as i64 + half).min(x1 as i64 - 1) as u32 - x0;
+                let row = ((pv as u32 - y0) * out.width) as usize;
+                out.data[row + from as usize..=row + to as usize].fill(1);
             }
         }
         out
@@ -232,6 +234,26 @@ mod tests {
             d.area()
         );
         assert!(a.pixels().all(|(u, v)| d.get(u as i64, v as i64)));
+    }
+
+    #[test]
+    fn dilation_is_every_pixel_within_the_radius_of_the_mask_clipped_to_the_image() {
+        // An L near the image's corner, so that the clipping at the edges is exercised.
+        let a = Mask::from_fn(40, 30, |u, v| (u < 12 && v < 25) || (v < 6 && u < 30)).unwrap();
+        for r in [0, 1, 4, 9] {
+            let d = a.dilate(r, 40, 30);
+            for v in 0..30i64 {
+                for u in 0..40i64 {
+                    let near = a.pixels().any(|(x, y)| {
+                        let (du, dv) = (u - x as i64, v - y as i64);
+                        du * du + dv * dv <= (r * r) as i64
+                    });
+                    assert_eq!(d.get(u, v), near, "r {r} at ({u}, {v})");
+                }
+            }
+        }
+        // A radius far beyond the image covers it, at the cost of the image, not of r².
+        assert_eq!(a.dilate(100_000, 40, 30).area(), 40 * 30);
     }
 
     #[test]

@@ -53,7 +53,7 @@ pub(super) fn register(r: &mut Registry) {
         params: vec![
             param("backend", Text, Some("sim"), "`sim`: the simulated Panda (a real Panda runs through `dallebot-bridge`)"),
             param("config", Text, Some(""), "bridge settings file (JSON, the README's bridge settings); empty for the defaults"),
-            param_from("limit_fraction", Float, Config::default().limit_fraction, "share of the Panda's Cartesian limits plans run at (overrides the settings file's)"),
+            param_from("limit_fraction", Float, Config::default().limit_fraction, "share of the Panda's Cartesian limits plans run at (overrides the settings file's)").within(0.01, 1.0),
         ],
         build: |p| {
             let backend = p.text("backend")?;

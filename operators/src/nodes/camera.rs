@@ -189,7 +189,8 @@ pub(super) fn register(r: &mut Registry) {
         ],
         params: vec![
             param("backend", Text, Some("synthetic"), "synthetic or files"),
-            param("seed", Int, Some("1"), "synthetic: the scene's seed"),
+            param("seed", Int, Some("1"), "synthetic: the scene's seed")
+                .within(0.0, 9007199254740992.0),
             param(
                 "kind",
                 Text,

@@ -35,6 +35,7 @@ fn param(
         kind,
         default: default.map(Cow::Borrowed),
         doc,
+        bounds: None,
     }
 }
 
@@ -50,6 +51,7 @@ fn param_from(
         kind,
         default: Some(Cow::Owned(default.to_string())),
         doc,
+        bounds: None,
     }
 }
 

@@ -149,19 +149,22 @@ fn segment_spec() -> OperatorSpec {
                 Float,
                 segment::Params::default().seed_z,
                 "departure from the table (noise units) that starts an object",
-            ),
+            )
+            .within(0.1, 100.0),
             param_from(
                 "grow_z",
                 Float,
                 segment::Params::default().grow_z,
                 "departure that extends an object",
-            ),
+            )
+            .within(0.1, 100.0),
             param_from(
                 "min_area",
                 Int,
                 segment::Params::default().min_area,
                 "smallest object, pixels",
-            ),
+            )
+            .within(1.0, 1000000.0),
         ],
         build: |p| {
             let classical = segment::Params {
@@ -239,7 +242,8 @@ fn describe_spec() -> OperatorSpec {
                 Float,
                 Some("60"),
                 "`service`: seconds a caption may take",
-            ),
+            )
+            .within(1.0, 3600.0),
         ],
         build: |p| {
             let backend = p.text("backend")?;
@@ -314,7 +318,8 @@ fn prompt_spec() -> OperatorSpec {
                 Int,
                 MaskParams::default().movable_margin,
                 "pixels by which movable objects are grown before erasing (their shadows)",
-            ),
+            )
+            .within(0.0, 256.0),
         ],
         build: |p| {
             Ok(Box::new(PromptNode {

@@ -307,8 +307,8 @@ pub(super) fn register(r: &mut Registry) {
         inputs: vec![PortSpec::of::<Selected>("selected"), PortSpec::of::<Frame>("rgb"), PortSpec::of::<Described>("described")],
         outputs: vec![PortSpec::of::<Transforms>("transforms")],
         params: vec![
-            param_from("starts", Int, pose::Params::default().starts, "ICP starting angles spread over the full turn"),
-            param_from("trim", Float, pose::Params::default().trim, "share of ICP correspondences kept (the rest are outliers)"),
+            param_from("starts", Int, pose::Params::default().starts, "ICP starting angles spread over the full turn").within(1.0, 360.0),
+            param_from("trim", Float, pose::Params::default().trim, "share of ICP correspondences kept (the rest are outliers)").within(0.05, 1.0),
             param("flips", Text, Some("photometric"), "what tells near-equal fits (a knife either way round) apart: `photometric` or `features` (MobileNetV2's feature maps of the crops' edges; needs ONNX Runtime)"),
             param("models", Text, Some(""), "models folder for `features` (empty: DALLEBOT_MODELS or the shipped one)"),
         ],
@@ -336,7 +336,7 @@ pub(super) fn register(r: &mut Registry) {
         outputs: vec![PortSpec::of::<Layout>("layout")],
         params: vec![
             param("mode", Text, Some("dall-e-bot"), "dall-e-bot, rand-no-coll or geometric"),
-            param("gap", Float, Some("4"), "least distance between objects, pixels"),
+            param("gap", Float, Some("4"), "least distance between objects, pixels").within(0.0, 256.0),
         ],
         build: |p| {
             let mode = p.text("mode")?.to_owned();
@@ -369,7 +369,7 @@ pub(super) fn register(r: &mut Registry) {
             PortSpec::of::<Selected>("selected"),
         ],
         outputs: vec![PortSpec::of::<Planned>("plan")],
-        params: vec![param("gap", Float, Some("4"), "least distance between objects, pixels")],
+        params: vec![param("gap", Float, Some("4"), "least distance between objects, pixels").within(0.0, 256.0)],
         build: |p| Ok(Box::new(PlanNode { gap: p.f64("gap")? })),
     });
 }
