@@ -10,6 +10,11 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 fn plan(initial: &Path, out: &Path, more: &[&str]) -> Output {
+    plan_peak(initial, out, more).0
+}
+
+/// `dallebot plan` and its peak resident memory, KiB.
+fn plan_peak(initial: &Path, out: &Path, more: &[&str]) -> (Output, u64) {
     // The classical perception: these tests are about reading files, not about the models.
     let mut args = vec![
         "plan",
@@ -21,7 +26,7 @@ fn plan(initial: &Path, out: &Path, more: &[&str]) -> Output {
         path_str(out),
     ];
     args.extend_from_slice(more);
-    dallebot(&args)
+    dallebot_peak(&args)
 }
 
 fn write_jpeg(img: &image::RgbImage, quality: u8, path: &Path) {
@@ -230,7 +235,13 @@ fn images_out_of_bounds_are_refused_with_the_reason() {
         ImageFormat::Png,
         &dot,
     );
-    let o = plan(&dot, &out, &[]);
+    // Every refusal stays small: under 200 MB at its peak.
+    let small = |(o, peak): (Output, u64)| {
+        assert!(peak < 200 * 1024, "{peak} KiB: {}", stderr(&o));
+        eprintln!("refused at a peak of {} MiB", peak / 1024);
+        o
+    };
+    let o = small(plan_peak(&dot, &out, &[]));
     assert_clear_failure(&o, &["dot.png", "1 x 1 pixels", "too small", "at least 64"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     // 41 megapixels of one colour in a few kilobytes: refused from the header, before any
@@ -241,7 +252,7 @@ fn images_out_of_bounds_are_refused_with_the_reason() {
         ImageFormat::Png,
         &huge,
     );
-    let o = plan(&huge, &out, &[]);
+    let o = small(plan_peak(&huge, &out, &[]));
     assert_clear_failure(&o, &["huge.png", "6400 x 6400 pixels", "40 megapixels"]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(
@@ -267,7 +278,7 @@ fn images_out_of_bounds_are_refused_with_the_reason() {
     let o = plan(&png, &out, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(out.join("plan.json").exists());
-    let o = plan(&png, &out, &["--depth", path_str(&far)]);
+    let o = small(plan_peak(&png, &out, &["--depth", path_str(&far)]));
     assert_clear_failure(
         &o,
         &[
