@@ -80,8 +80,10 @@ fn mutate(text: &str, rng: &mut impl Rng) -> String {
                 lines[i] = lines[i].replacen(from.as_str(), to, 1);
             }
             _ => {
-                let cut = rng.random_range(0..=lines[i].len());
-                let cut = lines[i].floor_char_boundary(cut);
+                let mut cut = rng.random_range(0..=lines[i].len());
+                while !lines[i].is_char_boundary(cut) {
+                    cut -= 1;
+                }
                 lines[i].truncate(cut);
             }
         }

@@ -23,6 +23,7 @@ pub fn dallebot(args: &[&str]) -> Output {
 
 /// Runs the `dallebot` binary and also returns its peak resident memory in KiB, from the
 /// kernel's accounting of this one child.
+#[allow(clippy::zombie_processes)] // reaped by wait4, which std cannot be told of
 pub fn dallebot_peak(args: &[&str]) -> (Output, u64) {
     use std::io::Read;
     use std::os::unix::process::ExitStatusExt;
