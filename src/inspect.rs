@@ -36,6 +36,8 @@ pub struct Inspection {
     /// Messages the file should hold and does not give back, when known.
     pub messages_lost: Option<u64>,
     pub replayable: bool,
+    /// The run was stopped (Ctrl-C) before its sources ended by themselves.
+    pub stopped: bool,
     pub drops: std::collections::BTreeMap<String, u64>,
     pub streams: Vec<StreamInfo>,
 }
@@ -57,6 +59,7 @@ pub fn inspect(rec: &Recording) -> Inspection {
         messages_expected: rec.expected_messages,
         messages_lost: rec.messages_lost(),
         replayable: rec.drops.is_empty() && rec.verdict() == Verdict::Ok,
+        stopped: rec.stopped,
         drops: rec.drops.clone(),
         streams: rec
             .streams
@@ -86,7 +89,7 @@ impl std::fmt::Display for Inspection {
                 .map_or("an unknown number of".to_owned(), |n| n.to_string());
             writeln!(
                 f,
-                "DAMAGED    {} messages recovered, {lost} lost; reading resumed after each damage:",
+                "DAMAGED    {} messages recovered, {lost} lost; what could not be read:",
                 self.messages
             )?;
             for d in &self.damage {
@@ -99,6 +102,12 @@ impl std::fmt::Display for Inspection {
                 "TRUNCATED  {} messages recovered up to the last complete chunk ({})",
                 self.messages,
                 self.truncation.as_deref().unwrap_or("cut short")
+            )?;
+        }
+        if self.stopped {
+            writeln!(
+                f,
+                "STOPPED    the run was stopped (Ctrl-C); a replay ticks its timers as far as it did"
             )?;
         }
         if !self.drops.is_empty() {

@@ -72,7 +72,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
     use dallebot::{record::RecordError, replay::ReplayError};
     match (e.downcast_ref(), e.downcast_ref()) {
         (Some(RecordError::Damaged { .. }), _) | (_, Some(ReplayError::Damaged(_))) => 4,
-        (_, Some(ReplayError::Truncated(_))) => 3,
+        (Some(RecordError::Truncated { .. }), _) | (_, Some(ReplayError::Truncated(_))) => 3,
         _ => 2,
     }
 }

@@ -69,8 +69,8 @@ pub fn dataflow(
     Ok(df)
 }
 
-/// A run that was stopped (or failed) ended its timers early: each timer of the replay ticks
-/// up to its last recorded tick and no further. Ticks after it gave no message, so the
+/// A run that was stopped, failed or was cut short ended its timers early: each timer of the
+/// replay ticks up to its last recorded tick and no further. Ticks after it gave no message, so the
 /// replay's streams are the recording's (and an unbounded timer does not run forever).
 fn end_timers_where_recorded(df: &mut Dataflow, rec: &Recording) {
     for node in &mut df.nodes {

@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use dallebot::record::{Recording, Verdict};
 use rand::{Rng, SeedableRng};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -34,12 +35,6 @@ fn spawn(args: &[&str]) -> Child {
 fn signal(child: &Child, sig: i32) {
     // SAFETY: a signal to our own child, which has not been reaped yet.
     assert_eq!(unsafe { libc::kill(child.id() as i32, sig) }, 0);
-}
-
-fn status_kib(pid: u32, field: &str) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with(field))?;
-    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 fn messages(rec: &Recording, stream: &str) -> u64 {
@@ -91,7 +86,7 @@ fn an_unbounded_fast_timer_stays_small_drains_at_once_on_ctrl_c_and_replays_exac
     let rec = dir.path().join("unbounded.mcap");
     let mut child = spawn(&["run", path_str(&df), "--fast", "--record", path_str(&rec)]);
     std::thread::sleep(Duration::from_secs(10));
-    let peak = status_kib(child.id(), "VmHWM:").unwrap();
+    let peak = status_kib(&child.id().to_string(), "VmHWM:").unwrap();
     signal(&child, libc::SIGINT);
     let asked = Instant::now();
     let status = child.wait().unwrap();
@@ -125,61 +120,72 @@ fn assert_prefix(part: &Recording, full: &Recording, case: &str) {
     }
 }
 
-#[test]
-fn fifty_pipeline_runs_killed_at_random_moments_leave_readable_recordings() {
-    let dir = tempfile::tempdir().unwrap();
-    // One output folder: the report's message names it.
-    let out_arg = format!("report.out={}", path_str(&dir.path().join("out")));
-    let run = |name: &str| {
-        let rec = dir.path().join(format!("{name}.mcap"));
-        let args = [
-            "run",
-            "dataflow.yaml",
-            "--record",
-            path_str(&rec),
-            "--set",
-            &out_arg,
-        ];
-        (spawn(&args), rec)
-    };
-    let (mut child, rec) = run("full");
+/// A recorded run of the pipeline writing its report to `out` (the report's message names
+/// it, so runs compared with each other share one).
+fn pipeline(dir: &Path, out: &str, name: &str) -> (Child, PathBuf) {
+    let rec = dir.join(format!("{name}.mcap"));
+    let out = format!("report.out={}", path_str(&dir.join(out)));
+    let args = [
+        "run",
+        "dataflow.yaml",
+        "--record",
+        path_str(&rec),
+        "--set",
+        &out,
+    ];
+    (spawn(&args), rec)
+}
+
+/// Runs killed at random moments of a run's length, one after the other in `out`: the
+/// messages each recording kept.
+fn killed_runs(dir: &Path, out: &str, cases: Range<u64>) -> Vec<u64> {
+    let (mut child, rec) = pipeline(dir, out, &format!("{out}-full"));
     let started = Instant::now();
     assert!(child.wait().unwrap().success());
     let length = started.elapsed();
     let full = Recording::open(&rec).unwrap();
     assert_eq!(full.verdict(), Verdict::Ok);
-
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(50);
     let mut recovered = Vec::new();
-    for i in 0..50 {
-        let (mut child, rec) = run(&format!("killed{i}"));
+    for i in cases {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(50 + i);
+        let (mut child, rec) = pipeline(dir, out, &format!("killed{i}"));
         let at = length.mul_f64(rng.random_range(0.0..1.0));
         std::thread::sleep(at);
         signal(&child, libc::SIGKILL);
         child.wait().unwrap();
         let case = format!("run {i} killed at {at:?}");
-        let Ok(part) = Recording::open(&rec) else {
-            // Killed before the recording's header reached the file.
-            assert!(
-                std::fs::metadata(&rec).map_or(true, |m| m.len() < 4096),
-                "{case}"
-            );
-            recovered.push(0);
-            continue;
+        let kept = match Recording::open(&rec) {
+            Ok(part) => {
+                assert_ne!(
+                    part.verdict(),
+                    Verdict::Damaged,
+                    "{case}: {:?}",
+                    part.damage
+                );
+                assert_prefix(&part, &full, &case);
+                part.messages()
+            }
+            // Killed before the run's description reached the file.
+            Err(e) => {
+                let e = e.to_string();
+                assert!(
+                    e.contains("truncated") || e.contains("No such file"),
+                    "{case}: {e}"
+                );
+                0
+            }
         };
-        assert_ne!(
-            part.verdict(),
-            Verdict::Damaged,
-            "{case}: {:?}",
-            part.damage
-        );
-        assert_prefix(&part, &full, &case);
-        recovered.push(part.messages());
-        std::fs::remove_file(&rec).unwrap();
+        recovered.push(kept);
+        let _ = std::fs::remove_file(&rec);
     }
-    eprintln!(
-        "messages recovered of {} by kill moment: {recovered:?}",
-        full.messages()
-    );
+    recovered
+}
+
+#[test]
+fn fifty_pipeline_runs_killed_at_random_moments_leave_readable_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    // Two at a time would take as long: the runs keep both cores busy.
+    let recovered = killed_runs(dir.path(), "out", 0..50);
+    eprintln!("messages recovered of 14 by kill moment: {recovered:?}");
     assert!(recovered.iter().any(|&n| n > 0), "{recovered:?}");
 }

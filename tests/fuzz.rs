@@ -153,12 +153,6 @@ fn no_descriptor_that_validates_makes_the_run_panic_or_abort() {
     assert!(refused > 50 && ran > 50, "{refused} refused, {ran} ran");
 }
 
-fn resident_high_water_kib() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap();
-    let line = status.lines().find(|l| l.starts_with("VmHWM:")).unwrap();
-    line.split_whitespace().nth(1).unwrap().parse().unwrap()
-}
-
 #[test]
 fn no_damaged_or_crafted_image_makes_the_loader_panic_or_balloon() {
     use dallebot_operators::image_file::decode_colour;
@@ -205,7 +199,7 @@ fn no_damaged_or_crafted_image_makes_the_loader_panic_or_balloon() {
             }
         }
     }
-    let peak = resident_high_water_kib();
+    let peak = status_kib("self", "VmHWM:").unwrap();
     eprintln!("400 damaged images: {decoded} decoded, {refused} refused; peak {peak} KiB");
     assert!(peak < 256 * 1024, "{peak} KiB");
     assert!(decoded > 0 && refused > 0);

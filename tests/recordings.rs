@@ -91,18 +91,14 @@ fn rewrite_chunk(bytes: &[u8], k: usize, edit: impl FnOnce(&mut Vec<u8>)) -> Vec
     out
 }
 
-/// Sets the length field of the first record of chunk `k` whose opcode is `op`.
+/// Sets the length field of the first record of chunk `k` whose opcode is `op` (of its first
+/// record if it has none).
 fn inner_length(bytes: &[u8], k: usize, op: u8, len: u64) -> Vec<u8> {
     rewrite_chunk(bytes, k, |inner| {
-        let (_, at, _) = records(inner, 0).into_iter().find(|r| r.0 == op).unwrap();
+        let all = records(inner, 0);
+        let (_, at, _) = all.iter().find(|r| r.0 == op).unwrap_or(&all[0]).clone();
         inner[at + 1..at + 9].copy_from_slice(&len.to_le_bytes());
     })
-}
-
-fn resident_high_water_kib() -> u64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap();
-    let line = status.lines().find(|l| l.starts_with("VmHWM:")).unwrap();
-    line.split_whitespace().nth(1).unwrap().parse().unwrap()
 }
 
 /// One random damage of the kinds a crash, a disk or a hand does, and the first byte it
@@ -176,10 +172,16 @@ fn a_thousand_damaged_recordings_each_get_a_verdict_and_keep_what_is_readable() 
                 continue;
             }
             // Damaged where the run is described: nothing to replay, nothing recovered.
+            // The same when the file stops before the run's description (a cut only).
             Ok(Err(e)) => {
                 let e = e.to_string();
-                assert!(e.contains("the recording is damaged"), "case {i}: {e}");
-                format!("damaged {kind}")
+                let verdict = if e.contains("the recording is truncated") {
+                    "truncated"
+                } else {
+                    assert!(e.contains("the recording is damaged"), "case {i}: {e}");
+                    "damaged"
+                };
+                format!("{verdict} {kind}")
             }
             Ok(Ok(rec)) => {
                 for m in rec.streams.iter().flat_map(|s| s.messages.iter()) {
@@ -217,7 +219,7 @@ fn a_thousand_damaged_recordings_each_get_a_verdict_and_keep_what_is_readable() 
         verdicts.entry(verdict).or_default().0 += 1;
     }
     assert!(panics.is_empty(), "the reader panicked: {panics:?}");
-    let high_water = resident_high_water_kib();
+    let high_water = status_kib("self", "VmHWM:").unwrap();
     eprintln!(
         "{total} messages in {} bytes; verdicts (cases, messages recovered): {verdicts:?}; peak resident {} MiB",
         bytes.len(),
@@ -326,6 +328,29 @@ fn damage_inside_a_chunk_loses_that_chunk_or_message_only_and_is_never_a_diverge
             .contains("unreadable"),
         "{j}"
     );
+}
+
+#[test]
+fn a_damaged_data_end_is_damage_and_a_file_cut_before_the_run_is_truncated() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, bytes, _) = sample(dir.path());
+    let end = records(&bytes, 8).iter().find(|r| r.0 == 0x0F).unwrap().1;
+    // Its opcode flipped to a message index's, then its length one too long: the file still
+    // ends with its footer, so it was not cut short.
+    let mut opcode = bytes.clone();
+    opcode[end] = 0x07;
+    let mut length = bytes.clone();
+    length[end + 1] += 1;
+    for (name, b) in [("opcode.mcap", opcode), ("length.mcap", length)] {
+        let o = dallebot(&["inspect", path_str(&write(dir.path(), name, &b)), "--json"]);
+        assert_eq!(o.status.code(), Some(4), "{name}: {}", stdout(&o));
+    }
+    for cut in [5, 100] {
+        let p = write(dir.path(), "cut.mcap", &bytes[..cut]);
+        let o = dallebot(&["inspect", path_str(&p)]);
+        assert_clear_failure(&o, &["the recording is truncated"]);
+        assert_eq!(o.status.code(), Some(3), "cut at {cut}: {}", stderr(&o));
+    }
 }
 
 #[test]

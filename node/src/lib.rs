@@ -157,10 +157,21 @@ impl ParamSpec {
         };
         (!(lo..=hi).contains(&v)).then(|| {
             format!(
-                "`{value}` is out of range: `{}` is from {lo} to {hi}",
-                self.name
+                "`{value}` is out of range: `{}` is from {} to {}",
+                self.name,
+                bound(lo),
+                bound(hi)
             )
         })
+    }
+}
+
+/// A bound as people write it: `256`, `0.05`, `1e-15`.
+pub fn bound(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v:?}")
     }
 }
 

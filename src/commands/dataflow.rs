@@ -73,8 +73,18 @@ pub fn operators() {
                 .as_ref()
                 .map(|d| format!(" (default {d})"))
                 .unwrap_or_default();
+            let bounds = p
+                .bounds
+                .map(|(lo, hi)| {
+                    format!(
+                        ", {} to {}",
+                        dallebot::node::bound(lo),
+                        dallebot::node::bound(hi)
+                    )
+                })
+                .unwrap_or_default();
             println!(
-                "    param {}: {}{default} — {}",
+                "    param {}: {}{bounds}{default} — {}",
                 p.name,
                 p.kind.name(),
                 p.doc

@@ -442,6 +442,18 @@ mod tests {
     use dallebot_node::{OperatorSpec, PortSpec, Registry};
 
     /// Sends its input twice per reaction, slowly: for join and queue tests.
+    /// Every `n` on `every`, and a gain on `first` at the first tick only.
+    struct Fork;
+    impl Operator for Fork {
+        fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+            let n = ctx.require::<u64>("n")?;
+            if n == 0 {
+                ctx.send("first", &2.0)?;
+            }
+            ctx.send("every", &n)
+        }
+    }
+
     struct Twice;
     impl Operator for Twice {
         fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -528,6 +540,14 @@ mod tests {
             outputs: vec![PortSpec::of::<f64>("out")],
             params: vec![],
             build: |_| Ok(Box::new(Seen)),
+        });
+        r.register(OperatorSpec {
+            name: "fork",
+            summary: "test",
+            inputs: vec![PortSpec::of::<u64>("n")],
+            outputs: vec![PortSpec::of::<u64>("every"), PortSpec::of::<f64>("first")],
+            params: vec![],
+            build: |_| Ok(Box::new(Fork)),
         });
         r.register(OperatorSpec {
             name: "twice",
@@ -655,11 +675,28 @@ mod tests {
             "estimate: { from: nw/estimate }\n",
             "estimate: { from: nw/estimate }\n    params: { tolerance: 0 }\n",
         );
-        let err = run_text(&zero_tol).unwrap_err().to_string();
+        let err = Dataflow::from_text("t.yaml", &zero_tol, &crate::registry(), &[])
+            .unwrap_err()
+            .to_string();
         assert!(
-            err.contains("node `cv`: cannot build operator `converged`: parameter `tolerance`"),
+            err.contains("node `cv`, field `params.tolerance`: `0.0` is out of range"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_full_input_held_back_never_deadlocks_on_its_own_producer() {
+        // `scale` holds `n` (depth 1) while it waits for `gain`'s frontier, which `fork`
+        // advances only after the batch it is blocked in: the hold must give way.
+        let text = "nodes:\n  - id: tick\n    operator: counter\n    source: { timer: { period: 1ms, count: 200 } }\n  - id: fork\n    operator: fork\n    inputs:\n      n: { from: tick/n }\n  - id: scale\n    operator: scale\n    inputs:\n      n: { from: fork/every, queue: { depth: 1 } }\n      gain: { from: fork/first, trigger: latched }\n";
+        let (done, result) = std::sync::mpsc::channel();
+        std::thread::spawn(move || done.send(run_text(text).map(|r| values(&r, "scale/scaled"))));
+        let scaled = result
+            .recv_timeout(Duration::from_secs(60))
+            .expect("the run deadlocked")
+            .unwrap();
+        assert_eq!(scaled.len(), 200);
+        assert_eq!(scaled[199].1, 398.0);
     }
 
     #[test]

@@ -59,6 +59,8 @@ pub(super) struct Outputs {
     collect: bool,
     tap: Option<Sender<(usize, Message)>>,
     watermark: Time,
+    /// The latest time [`Outputs::hint`] announced.
+    hinted: Time,
 }
 
 impl Outputs {
@@ -81,6 +83,7 @@ impl Outputs {
             collect,
             tap,
             watermark: Time::ZERO,
+            hinted: Time::ZERO,
         }
     }
 
@@ -118,6 +121,7 @@ impl Outputs {
             // A recorder that went away has reported its own error.
             let _ = tap.send((self.stream_ids[output], msg.clone()));
         }
+        self.hint(output, msg.header.time);
         for sub in &self.subscribers[output] {
             chaos.perturb();
             sub.send(Event::Message(msg.clone()))
@@ -133,6 +137,25 @@ impl Outputs {
 
     pub(super) fn finish(self) -> Vec<(StreamDigest, Vec<Message>)> {
         self.digests.into_iter().zip(self.collected).collect()
+    }
+
+    /// Before a message at `time` on `output`, which may wait for room: tells the local
+    /// subscribers of the other outputs, where they have room, that nothing earlier than
+    /// `time` comes from this node (reactions run in time order). A subscriber that holds
+    /// back a full input from this node while it waits on another of its outputs then sees
+    /// that output move on at once.
+    fn hint(&mut self, output: usize, time: Time) {
+        if time <= self.hinted {
+            return;
+        }
+        self.hinted = time;
+        for (o, subs) in self.subscribers.iter().enumerate() {
+            for sub in subs.iter().filter(|_| o != output) {
+                if let Sink::Local(tx) = sub {
+                    let _ = tx.try_send(Event::Watermark(time));
+                }
+            }
+        }
     }
 
     pub(super) fn advance(&mut self, w: Time) -> Result<(), RunError> {

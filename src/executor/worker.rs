@@ -14,6 +14,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// How long a node keeps a full lossless input unread while it waits on another input.
+const HOLD_PATIENCE: Duration = Duration::from_millis(20);
+
 struct InputState {
     spec: Input,
     /// Each message reacts as it arrives (a streamed port, the node's only trigger).
@@ -389,20 +392,38 @@ impl Worker {
 
     /// Blocks until at least one input has news, then takes everything that is there.
     fn receive(&mut self, inputs: &mut [InputState], last: Option<Time>) -> Result<(), NodeExit> {
-        let open: Vec<usize> = (0..inputs.len())
-            .filter(|&k| !inputs[k].ended() && inputs[k].rx.is_some() && !inputs[k].holds_enough())
-            .collect();
-        if open.is_empty() {
-            // Everything ended but the watermark is not END: cannot happen, all inputs at END
-            // give END. Guard against a silent hang all the same.
-            unreachable!("node `{}` waits on no open input", self.node.id);
-        }
-        let mut select = Select::new();
-        for &k in &open {
-            select.recv(inputs[k].rx.as_ref().expect("open inputs have a receiver"));
-        }
-        let ready = select.ready();
-        let first = open[ready];
+        let open = |hold: bool| -> Vec<usize> {
+            (0..inputs.len())
+                .filter(|&k| !inputs[k].ended() && inputs[k].rx.is_some())
+                .filter(|&k| !(hold && inputs[k].holds_enough()))
+                .collect()
+        };
+        // Held inputs wait while the others are awaited, but only for a moment: what the node
+        // awaits may be stuck behind the held input's own sender (a producer blocked on the
+        // full queue before it could send on its other outputs). Then they are read after
+        // all, which costs memory, never a deadlock. Contents never depend on it.
+        let (mut hold, mut readable) = (true, open(true));
+        let first = loop {
+            if readable.is_empty() && !hold {
+                // Everything ended but the watermark is not END: cannot happen, all inputs at
+                // END give END. Guard against a silent hang all the same.
+                unreachable!("node `{}` waits on no open input", self.node.id);
+            }
+            let mut select = Select::new();
+            for &k in &readable {
+                select.recv(inputs[k].rx.as_ref().expect("open inputs have a receiver"));
+            }
+            let ready = match (hold, readable.is_empty()) {
+                (true, true) => None,
+                (true, false) => select.ready_timeout(HOLD_PATIENCE).ok(),
+                (false, _) => Some(select.ready()),
+            };
+            match ready {
+                Some(i) => break readable[i],
+                None => (hold, readable) = (false, open(false)),
+            }
+        };
+        let open = readable;
         self.chaos.perturb();
         for &k in std::iter::once(&first).chain(open.iter().filter(|&&k| k != first)) {
             loop {
@@ -417,7 +438,7 @@ impl Worker {
                     }
                 };
                 self.accept(&mut inputs[k], event, last)?;
-                if inputs[k].ended() || inputs[k].holds_enough() {
+                if inputs[k].ended() || (hold && inputs[k].holds_enough()) {
                     break;
                 }
             }

@@ -38,6 +38,8 @@ pub enum RecordError {
     NotARecording { path: PathBuf, reason: String },
     #[error("{path}: the recording is damaged: {reason}")]
     Damaged { path: PathBuf, reason: String },
+    #[error("{path}: the recording is truncated: {reason}")]
+    Truncated { path: PathBuf, reason: String },
     #[error("{path}: writing the recording failed: {error}")]
     Mcap {
         path: PathBuf,
@@ -65,7 +67,7 @@ impl Default for RecordOptions {
 struct WriterState {
     writer: mcap::Writer<BufWriter<File>>,
     channels: Vec<u16>,
-    /// When the oldest message not yet on disk was written.
+    /// When the oldest message not yet handed to the file was written.
     pending_since: Option<Instant>,
     error: Option<mcap::McapError>,
 }

@@ -218,8 +218,8 @@ fn message_index_entries(body: &[u8]) -> Option<u64> {
 /// after damage; a chance match of all that in damaged bytes is vanishingly unlikely.
 fn verifiable(bytes: &[u8], at: usize) -> bool {
     if !matches!(
-        bytes[at],
-        op::CHUNK | op::MESSAGE_INDEX | op::METADATA | op::DATA_END
+        bytes.get(at),
+        Some(&(op::CHUNK | op::MESSAGE_INDEX | op::METADATA | op::DATA_END))
     ) {
         return false;
     }
@@ -300,8 +300,8 @@ impl Walk {
             let f = match frame(bytes, at) {
                 Framed::Record(f) => f,
                 Framed::End => {
-                    self.truncation = Some("the file ends before its data end record".into());
-                    return;
+                    let why = "the file ends before its data end record".to_owned();
+                    return self.stop(bytes, why);
                 }
                 Framed::Cut(why) => match resync(bytes, at + 1) {
                     // A whole record further on: this length was damaged, not cut off.
@@ -311,25 +311,29 @@ impl Walk {
                         at = next;
                         continue;
                     }
-                    None => {
-                        self.truncation = Some(why);
-                        return;
-                    }
+                    None => return self.stop(bytes, why),
                 },
             };
-            if f.op == op::DATA_END {
+            if f.op == op::DATA_END && f.body.len() == 4 {
                 self.complete = true;
                 self.check_data_crc(bytes, &f);
                 self.summary_section(bytes, f.body.end);
                 return;
             }
-            let next = if self.record(bytes, &f) {
+            let next = if f.op != op::DATA_END && self.record(bytes, &f) {
                 Some(f.body.end)
             } else {
-                resync(bytes, f.at + 1)
+                if f.op == op::DATA_END {
+                    let what = format!("the data end record at byte {} is damaged", f.at);
+                    self.damaged(f.at, None, what, None);
+                }
+                // Where the damaged record says it ends, else the next verifiable record.
+                Some(f.body.end)
+                    .filter(|&end| verifiable(bytes, end))
+                    .or_else(|| resync(bytes, f.at + 1))
             };
             let Some(next) = next else {
-                self.truncation = Some(format!("nothing readable follows byte {}", f.at));
+                self.stop(bytes, format!("nothing readable follows byte {}", f.at));
                 return;
             };
             at = next;
@@ -342,12 +346,17 @@ impl Walk {
         match f.op {
             op::CHUNK => self.chunk(bytes, f),
             op::MESSAGE_INDEX => {
-                if let (Some(k), Some(n)) = (self.lost_chunk, message_index_entries(body)) {
+                let Some(n) = message_index_entries(body) else {
+                    let what = format!("the message index at byte {} is damaged", f.at);
+                    self.damaged(f.at, None, what, None);
+                    return false;
+                };
+                if let Some(k) = self.lost_chunk {
                     *self.damage[k].messages_lost.get_or_insert(0) += n;
                 }
                 true
             }
-            op::HEADER..=op::MESSAGE | op::METADATA => {
+            op::HEADER | op::SCHEMA..=op::MESSAGE | op::METADATA => {
                 self.lost_chunk = None;
                 match mcap::parse_record(f.op, body) {
                     Ok(r) => {
@@ -361,12 +370,36 @@ impl Walk {
                     }
                 }
             }
-            op::CHUNK_INDEX..=op::SUMMARY_OFFSET => true,
+            op::ATTACHMENT => true,
+            // The footer and the summary's indexes never come before the data end.
             other => {
-                let what = format!("byte {} holds no MCAP record (type 0x{other:02x})", f.at);
+                let what = match other {
+                    op::FOOTER | op::CHUNK_INDEX..=op::SUMMARY_OFFSET => format!(
+                        "byte {} holds a summary record (type 0x{other:02x}) inside the data",
+                        f.at
+                    ),
+                    _ => format!("byte {} holds no MCAP record (type 0x{other:02x})", f.at),
+                };
                 self.damaged(f.at, None, what, None);
                 false
             }
+        }
+    }
+
+    /// Reading ends before the data end, for `why`: a truncation, unless the file ends as a
+    /// whole one does (footer and magic), in which case its data end was damaged.
+    fn stop(&mut self, bytes: &[u8], why: String) {
+        const FOOTER_AND_MAGIC: usize = 9 + 20 + 8;
+        let footer = bytes.len().checked_sub(FOOTER_AND_MAGIC);
+        let whole = bytes.ends_with(mcap::MAGIC)
+            && footer.is_some_and(|at| {
+                bytes[at] == op::FOOTER && bytes[at + 1..at + 9] == 20u64.to_le_bytes()
+            });
+        if whole {
+            let what = format!("{why}, yet the file ends with its footer: its data end is damaged");
+            self.damaged(footer.expect("whole"), None, what, None);
+        } else {
+            self.truncation = Some(why);
         }
     }
 
@@ -390,7 +423,7 @@ impl Walk {
         };
         self.lost_chunk = None;
         let mut at = 0;
-        while at < records.len() {
+        loop {
             let inner = match frame(&records, at) {
                 Framed::Record(inner) => inner,
                 Framed::End => break,
@@ -523,32 +556,6 @@ impl Walk {
             at = f.body.end;
         }
     }
-
-    /// Compares what was read with the summary's count and the run's digest.
-    fn check_summary(&mut self, messages: u64, digest: &str, expected: Option<u64>) {
-        if !self.damage.is_empty() || !self.complete {
-            return;
-        }
-        let reported = self.summary.as_ref().and_then(|s| s.get("digest"));
-        match expected {
-            Some(n) if n != messages => self.damaged(
-                0,
-                None,
-                format!("the file's summary counts {n} messages, {messages} were read"),
-                n.checked_sub(messages),
-            ),
-            _ if reported.is_some_and(|d| d != digest) => self.damaged(
-                0,
-                None,
-                format!(
-                    "the run's digest in the summary is {}, the messages read give {digest}",
-                    reported.expect("some")
-                ),
-                None,
-            ),
-            _ => {}
-        }
-    }
 }
 
 impl Recording {
@@ -568,6 +575,12 @@ impl Recording {
         };
         let mut walk = Walk::default();
         if !bytes.starts_with(mcap::MAGIC) {
+            if mcap::MAGIC.starts_with(bytes) {
+                return Err(RecordError::Truncated {
+                    path: path.to_owned(),
+                    reason: format!("it ends after {} bytes, within the MCAP magic", bytes.len()),
+                });
+            }
             if !dallebot_header_at_8(bytes) {
                 return Err(not("it does not start with the MCAP magic bytes".into()));
             }
@@ -580,16 +593,20 @@ impl Recording {
         }
         walk.data_section(bytes);
         let Some(run) = walk.run.take() else {
-            return Err(match walk.damage.first() {
-                Some(first) => RecordError::Damaged {
+            let nothing = "so nothing in it can be replayed";
+            return Err(match (walk.damage.first(), walk.truncation) {
+                (Some(first), _) => RecordError::Damaged {
                     path: path.to_owned(),
-                    reason: format!(
-                        "its run metadata is unreadable ({}), so nothing in it can be replayed",
-                        first.what
-                    ),
+                    reason: format!("its run metadata is unreadable ({}), {nothing}", first.what),
                 },
-                None if walk.profile_ok => not("it has no `dallebot.run` metadata".into()),
-                None => not(format!("its MCAP profile is not `{PROFILE}`")),
+                (None, Some(why)) if walk.profile_ok || bytes.len() < 4096 => {
+                    RecordError::Truncated {
+                        path: path.to_owned(),
+                        reason: format!("it ends before its run metadata ({why}), {nothing}"),
+                    }
+                }
+                (None, _) if walk.profile_ok => not("it has no `dallebot.run` metadata".into()),
+                (None, _) => not(format!("its MCAP profile is not `{PROFILE}`")),
             });
         };
         if !walk.profile_ok {
@@ -605,12 +622,7 @@ impl Recording {
             .get("messages")
             .and_then(|n| n.parse().ok())
             .or(walk.statistics);
-        let streams: Vec<RecordedStream> =
-            std::mem::take(&mut walk.streams).into_values().collect();
-        let messages = streams.iter().map(|s| s.digest.messages).sum();
-        let digest = run_digest(streams.iter().map(|s| (s.name.as_str(), &s.digest)));
-        walk.check_summary(messages, &digest, expected);
-        Ok(Recording {
+        let mut rec = Recording {
             path: path.to_owned(),
             name: get("name"),
             seed,
@@ -618,16 +630,9 @@ impl Recording {
             overrides: serde_json::from_str(&get("overrides")).unwrap_or_default(),
             params: serde_json::from_str(&get("params")).unwrap_or_default(),
             versions: serde_json::from_str(&get("versions")).unwrap_or_default(),
-            streams,
-            truncated: !walk.complete,
-            truncation: if walk.complete {
-                None
-            } else {
-                Some(
-                    walk.truncation
-                        .unwrap_or_else(|| "the file ends before its data end record".into()),
-                )
-            },
+            streams: walk.streams.into_values().collect(),
+            truncated: walk.truncation.is_some(),
+            truncation: walk.truncation,
             damage: walk.damage,
             expected_messages: expected,
             drops: summary
@@ -636,7 +641,32 @@ impl Recording {
                 .unwrap_or_default(),
             reported_digest: summary.get("digest").cloned(),
             stopped: summary.get("stopped").is_some_and(|s| s == "true"),
-        })
+        };
+        if walk.complete && rec.damage.is_empty() {
+            rec.check_summary();
+        }
+        Ok(rec)
+    }
+
+    /// A whole file must hold what its summary counts and the digest its run reported.
+    fn check_summary(&mut self) {
+        let (messages, digest) = (self.messages(), self.digest());
+        let what = match (self.expected_messages, &self.reported_digest) {
+            (Some(n), _) if n != messages => {
+                format!("the file's summary counts {n} messages, {messages} were read")
+            }
+            (_, Some(d)) if *d != digest => {
+                format!("the run's digest in the summary is {d}, the messages read give {digest}")
+            }
+            _ => return,
+        };
+        let lost = self.expected_messages.and_then(|n| n.checked_sub(messages));
+        self.damage.push(Damage {
+            at: 0,
+            chunk: None,
+            what,
+            messages_lost: lost.filter(|&n| n > 0),
+        });
     }
 
     pub fn verdict(&self) -> Verdict {

@@ -57,6 +57,13 @@ pub fn dallebot_peak(args: &[&str]) -> (Output, u64) {
     (output, usage.ru_maxrss as u64)
 }
 
+/// A field in KiB of `/proc/<pid>/status` (`pid` may be `self`), e.g. `VmHWM:`.
+pub fn status_kib(pid: &str, field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
 pub fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }

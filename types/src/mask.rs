@@ -162,10 +162,15 @@ impl Mask {
                 if pv < y0 as i64 || pv >= y1 as i64 {
                     continue;
                 }
-                let from = (u as i64 - half).max(x0 as i64) as u32 - x0;
-                let to = (u as i64 + half).min(x1 as i64 - 1) as u32 - x0;
+                // A mask may run past the image: its run is clipped, and may be empty.
+                let from = (u as i64 - half).max(x0 as i64);
+                let to = (u as i64 + half).min(x1 as i64 - 1);
+                if from > to {
+                    continue;
+                }
                 let row = ((pv as u32 - y0) * out.width) as usize;
-                out.data[row + from as usize..=row + to as usize].fill(1);
+                let (from, to) = ((from as u32 - x0) as usize, (to as u32 - x0) as usize);
+                out.data[row + from..=row + to].fill(1);
             }
         }
         out
@@ -254,6 +259,15 @@ mod tests {
         }
         // A radius far beyond the image covers it, at the cost of the image, not of r².
         assert_eq!(a.dilate(100_000, 40, 30).area(), 40 * 30);
+        // A mask wider than the image it is dilated in (a crafted one, say) is clipped.
+        let (narrow, wide) = (a.dilate(2, 20, 30), a.dilate(2, 40, 30));
+        let within = wide.pixels().filter(|&(u, _)| u < 20).count();
+        assert_eq!(narrow.pixels().count(), within);
+        assert!(
+            narrow
+                .pixels()
+                .all(|(u, v)| u < 20 && wide.get(u as i64, v as i64))
+        );
     }
 
     #[test]
