@@ -574,6 +574,9 @@ impl Recording {
             reason,
         };
         let mut walk = Walk::default();
+        if bytes.is_empty() {
+            return Err(not("it is empty".into()));
+        }
         if !bytes.starts_with(mcap::MAGIC) {
             if mcap::MAGIC.starts_with(bytes) {
                 return Err(RecordError::Truncated {
@@ -599,7 +602,10 @@ impl Recording {
                     path: path.to_owned(),
                     reason: format!("its run metadata is unreadable ({}), {nothing}", first.what),
                 },
-                (None, Some(why)) if walk.profile_ok || bytes.len() < 4096 => {
+                // Cut inside or after the header: a recording that stops, not a foreign file.
+                (None, Some(why))
+                    if walk.profile_ok || matches!(bytes.get(8), None | Some(&op::HEADER)) =>
+                {
                     RecordError::Truncated {
                         path: path.to_owned(),
                         reason: format!("it ends before its run metadata ({why}), {nothing}"),
