@@ -53,7 +53,7 @@ pub fn inspect(rec: &Recording) -> Inspection {
         digest: rec.digest(),
         messages: rec.messages(),
         verdict: rec.verdict(),
-        truncated: rec.truncated,
+        truncated: rec.truncation.is_some(),
         truncation: rec.truncation.clone(),
         damage: rec.damage.clone(),
         messages_expected: rec.expected_messages,

@@ -69,10 +69,15 @@ fn main() -> ExitCode {
 /// 2 for bad input or a failed run; a recording that is truncated (3) or damaged (4) says so,
 /// so that a script tells a broken file from a divergent run (1).
 fn exit_code(e: &anyhow::Error) -> u8 {
-    use dallebot::{record::RecordError, replay::ReplayError};
+    use dallebot::record::{RecordError, Verdict};
+    use dallebot::replay::ReplayError;
     match (e.downcast_ref(), e.downcast_ref()) {
-        (Some(RecordError::Damaged { .. }), _) | (_, Some(ReplayError::Damaged(_))) => 4,
-        (Some(RecordError::Truncated { .. }), _) | (_, Some(ReplayError::Truncated(_))) => 3,
+        (Some(RecordError::Damaged { .. }), _) | (_, Some(ReplayError::Damaged(_))) => {
+            Verdict::Damaged.exit_code()
+        }
+        (Some(RecordError::Truncated { .. }), _) | (_, Some(ReplayError::Truncated(_))) => {
+            Verdict::Truncated.exit_code()
+        }
         _ => 2,
     }
 }

@@ -93,9 +93,5 @@ pub fn inspect(args: InspectArgs) -> Result<ExitCode> {
     } else {
         print!("{info}");
     }
-    Ok(ExitCode::from(match rec.verdict() {
-        Verdict::Ok => 0,
-        Verdict::Truncated => 3,
-        Verdict::Damaged => 4,
-    }))
+    Ok(ExitCode::from(rec.verdict().exit_code()))
 }

@@ -31,6 +31,17 @@ pub struct RecordedStream {
     pub digest: StreamDigest,
 }
 
+impl RecordedStream {
+    fn empty(name: String, type_name: String) -> RecordedStream {
+        RecordedStream {
+            name,
+            type_name,
+            messages: Vec::new(),
+            digest: StreamDigest::default(),
+        }
+    }
+}
+
 /// A part of the file that could not be read.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Damage {
@@ -65,6 +76,17 @@ impl std::fmt::Display for Verdict {
     }
 }
 
+impl Verdict {
+    /// The exit code of `inspect` for it, and of anything refusing a file for it.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Verdict::Ok => 0,
+            Verdict::Truncated => 3,
+            Verdict::Damaged => 4,
+        }
+    }
+}
+
 /// A recording read back.
 #[derive(Clone, Debug)]
 pub struct Recording {
@@ -77,9 +99,8 @@ pub struct Recording {
     pub versions: BTreeMap<String, String>,
     /// In channel order (the dataflow's stream order).
     pub streams: Vec<RecordedStream>,
-    /// The file ended before its data end record: a crash or a copy cut short.
-    pub truncated: bool,
-    /// Why reading stopped early, when truncated.
+    /// Why reading stopped early, when the file ends before its data end record (a crash, a
+    /// copy cut short).
     pub truncation: Option<String>,
     /// What could not be read, in file order.
     pub damage: Vec<Damage>,
@@ -466,25 +487,18 @@ impl Walk {
                     );
                     return self.damaged(at, chunk, what, None);
                 }
-                self.streams.entry(c.id).or_insert_with(|| RecordedStream {
-                    name: c.topic.clone(),
-                    type_name: c.metadata.get("type").cloned().unwrap_or_default(),
-                    messages: Vec::new(),
-                    digest: StreamDigest::default(),
-                });
+                let type_name = c.metadata.get("type").cloned().unwrap_or_default();
+                self.streams
+                    .entry(c.id)
+                    .or_insert_with(|| RecordedStream::empty(c.topic.clone(), type_name));
             }
             Record::Message { header, data } => match Envelope::from_bytes(&data) {
                 // A message whose channel record was lost still names its stream.
                 Ok(env) => {
-                    let stream =
-                        self.streams
-                            .entry(header.channel_id)
-                            .or_insert_with(|| RecordedStream {
-                                name: env.header.stream.clone(),
-                                type_name: env.header.type_name.clone(),
-                                messages: Vec::new(),
-                                digest: StreamDigest::default(),
-                            });
+                    let stream = self.streams.entry(header.channel_id).or_insert_with(|| {
+                        let h = &env.header;
+                        RecordedStream::empty(h.stream.clone(), h.type_name.clone())
+                    });
                     if stream.name == env.header.stream {
                         stream.digest.update(&env);
                         stream.messages.push(Arc::new(env));
@@ -637,7 +651,6 @@ impl Recording {
             params: serde_json::from_str(&get("params")).unwrap_or_default(),
             versions: serde_json::from_str(&get("versions")).unwrap_or_default(),
             streams: walk.streams.into_values().collect(),
-            truncated: walk.truncation.is_some(),
             truncation: walk.truncation,
             damage: walk.damage,
             expected_messages: expected,
@@ -678,7 +691,7 @@ impl Recording {
     pub fn verdict(&self) -> Verdict {
         if !self.damage.is_empty() {
             Verdict::Damaged
-        } else if self.truncated {
+        } else if self.truncation.is_some() {
             Verdict::Truncated
         } else {
             Verdict::Ok
