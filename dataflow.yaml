@@ -4,9 +4,13 @@
 # perception, the procedural offline generator, the plan executed on the simulated Panda, and
 # the plan and report written to `out/`.
 #
-#   camera ─► segment ─► describe ─► prompt ─► imagine ─► select ─► pose ─► layout ─► project ─► plan ─► arm ─► report
-#                                                 ▲          │
-#                                                 └─resample─┘ (feedback: another batch)
+#   camera ─► observe ─► segment ─► describe ─► prompt ─► imagine ─► select ─► pose ─► layout ─► project ─► plan ─► arm ─► report
+#                ▲                                           ▲          │                                             │
+#                │                                           └─resample─┘ (feedback: another batch)                   │
+#                └─────────────── after (feedback: the next view, `layout.mode=ar` only) ─────────────────────────────┘
+#
+# `layout.mode` chooses the method (dall-e-bot, nf, ar, rand-no-coll, geometric); `select`
+# takes it as `${layout.mode}`.
 name: dallebot
 seed: 1
 nodes:
@@ -15,16 +19,26 @@ nodes:
     source: once
     params: { backend: synthetic, seed: 3, kind: dining }
 
+  - id: observe
+    operator: observe
+    inputs:
+      rgb: { from: camera/rgb }
+      depth: { from: camera/depth, trigger: latched }
+      info: { from: camera/info, trigger: latched }
+      # Each step of the auto-regressive variant ends with the table's next view.
+      after: { from: arm/view, feedback: true, max_iterations: 64 }
+
   - id: segment
     operator: segment
     inputs:
-      rgb: { from: camera/rgb }
+      rgb: { from: observe/rgb }
 
   - id: describe
     operator: describe
     inputs:
       objects: { from: segment/objects }
-      rgb: { from: camera/rgb, trigger: latched }
+      rgb: { from: observe/rgb, trigger: latched }
+      info: { from: observe/info, trigger: latched }
 
   - id: prompt
     operator: prompt
@@ -35,10 +49,12 @@ nodes:
     operator: imagine
     inputs:
       prompted: { from: prompt/prompted }
-      rgb: { from: camera/rgb, trigger: latched }
+      rgb: { from: observe/rgb, trigger: latched }
       described: { from: describe/described, trigger: latched }
-      info: { from: camera/info, trigger: latched }
-      resample: { from: select/resample, feedback: true, max_iterations: 4 }
+      info: { from: observe/info, trigger: latched }
+      # `select.attempts` bounds the batches per goal; an auto-regressive run's steps
+      # count in the iterations too.
+      resample: { from: select/resample, feedback: true, max_iterations: 64 }
     params: { count: 4 }
 
   - id: select
@@ -46,14 +62,14 @@ nodes:
     inputs:
       candidates: { from: imagine/candidates }
       described: { from: describe/described, trigger: latched }
-      rgb: { from: camera/rgb, trigger: latched }
-    params: { attempts: 3 }
+      rgb: { from: observe/rgb, trigger: latched }
+    params: { attempts: 3, variant: "${layout.mode}" }
 
   - id: pose
     operator: pose
     inputs:
       selected: { from: select/selected }
-      rgb: { from: camera/rgb, trigger: latched }
+      rgb: { from: observe/rgb, trigger: latched }
       described: { from: describe/described, trigger: latched }
 
   - id: layout
@@ -66,8 +82,8 @@ nodes:
     operator: project
     inputs:
       layout: { from: layout/layout }
-      depth: { from: camera/depth, trigger: latched }
-      info: { from: camera/info, trigger: latched }
+      depth: { from: observe/depth, trigger: latched }
+      info: { from: observe/info, trigger: latched }
       described: { from: describe/described, trigger: latched }
 
   - id: plan
@@ -82,6 +98,8 @@ nodes:
     operator: bridge
     inputs:
       plan: { from: plan/plan }
+      layout: { from: layout/layout, trigger: latched }
+      info: { from: observe/info, trigger: latched }
 
   - id: report
     operator: report
@@ -89,8 +107,8 @@ nodes:
       executed: { from: arm/executed }
       plan: { from: plan/plan, trigger: latched }
       projected: { from: project/projected, trigger: latched }
-      rgb: { from: camera/rgb, trigger: latched }
-      info: { from: camera/info, trigger: latched }
+      rgb: { from: observe/rgb, trigger: latched }
+      info: { from: observe/info, trigger: latched }
       described: { from: describe/described, trigger: latched }
       prompted: { from: prompt/prompted, trigger: latched }
       selected: { from: select/selected, trigger: latched }

@@ -221,7 +221,12 @@ pub fn run_selection(
     let images: Vec<RgbImage> = candidates.iter().map(|c| c.image.clone()).collect();
     let generated =
         select::candidates_objects(setup.perception, &images, &view.rgb, &kept, &stays)?;
-    let selection = select::select(&real, &generated, &setup.weights);
+    let selection = select::select(
+        &real,
+        &generated,
+        &setup.weights,
+        crate::variant::Filtering::Full,
+    );
     Ok((real, generated, candidates, selection))
 }
 

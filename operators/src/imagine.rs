@@ -8,6 +8,7 @@
 //! mistakes diffusion models make (a missing or an extra object, two objects overlapping),
 //! so that selection's filters are exercised.
 
+use crate::layout::Footprint;
 use crate::prompt::InpaintMask;
 use dallebot_scene::Class;
 use dallebot_scene::instance::{Instance, Style};
@@ -376,8 +377,15 @@ fn arrange(
         name: Vec::new(),
     };
     let has = |c: Class| req.movable.contains(&c);
-    if has(Class::Plate) && (has(Class::Fork) || has(Class::Knife) || has(Class::Spoon)) {
-        place_setting(&mut d, rng.random_bool(0.25));
+    // A plate kept where it is (placed by an earlier step) anchors the setting.
+    let kept_plate = req
+        .stationary
+        .iter()
+        .find(|(c, _)| *c == Class::Plate)
+        .map(|(_, m)| m.centroid());
+    let cutlery = has(Class::Fork) || has(Class::Knife) || has(Class::Spoon);
+    if cutlery && (has(Class::Plate) || kept_plate.is_some()) {
+        place_setting(&mut d, rng.random_bool(0.25), kept_plate);
     } else if has(Class::Keyboard) {
         desk(&mut d);
     }
@@ -391,21 +399,28 @@ fn arrange(
     let mut spots = d.spots;
     tilt_all(&mut spots, tilt, &in_basket);
     keep_on_table(&mut spots, (u0, v0, u1, v1), d.gap * 0.5, size, &in_basket);
+    clear_of_kept(&mut spots, req.stationary, d.gap * 0.5, size, &in_basket);
     (d.name.join(" + "), spots)
 }
 
 /// A place setting: the plate in the middle, knife and spoon on one side and forks on the
 /// other, all upright and parallel, a mug or bowl above the plate on the knife's side.
-fn place_setting(d: &mut Draft, left_handed: bool) {
-    let (cu, cv, gap) = (d.cu, d.cv, d.gap);
+fn place_setting(d: &mut Draft, left_handed: bool, kept_plate: Option<(f64, f64)>) {
     d.name.push(if left_handed {
         "place setting (left-handed)"
     } else {
         "place setting"
     });
-    d.take(Class::Plate);
     let (pl, _) = (d.size)(Class::Plate);
-    d.put(Class::Plate, cu, cv, 0.0);
+    let (cu, cv) = match kept_plate {
+        Some(at) => at,
+        None => {
+            d.take(Class::Plate);
+            d.put(Class::Plate, d.cu, d.cv, 0.0);
+            (d.cu, d.cv)
+        }
+    };
+    let gap = d.gap;
     let side = if left_handed { -1.0 } else { 1.0 };
     // Cutlery upright (head towards the top of the image), parallel.
     let mut x_right = pl / 2.0 + gap;
@@ -550,6 +565,44 @@ fn tilt_all(spots: &mut [Spot], tilt: f64, in_basket: &dyn Fn(&Spot) -> bool) {
 
 /// Keeps it on the table: shifts everything but the fruit in the basket into the editable
 /// box less `margin` (centred where it is too big, and then it may well fail selection).
+/// Moves drawn objects off the ones kept where they are (a plate an earlier step placed,
+/// a tablet), as an inpainting model paints around what it keeps; a basket is the fruit's
+/// support, not an obstacle.
+fn clear_of_kept(
+    spots: &mut [Spot],
+    kept: &[(Class, &Mask)],
+    gap: f64,
+    size: &dyn Fn(Class) -> (f64, f64),
+    in_basket: &dyn Fn(&Spot) -> bool,
+) {
+    let obstacles: Vec<Footprint> = kept
+        .iter()
+        .filter(|(c, _)| *c != Class::Basket)
+        .map(|(_, m)| Footprint::of(m))
+        .collect();
+    if obstacles.is_empty() {
+        return;
+    }
+    let drawn: Vec<usize> = (0..spots.len()).filter(|&k| !in_basket(&spots[k])).collect();
+    let mut all = obstacles.clone();
+    all.extend(drawn.iter().map(|&k| {
+        let (l, w) = size(spots[k].class);
+        Footprint {
+            x: spots[k].u,
+            y: spots[k].v,
+            angle: spots[k].theta,
+            half_length: l / 2.0,
+            half_width: w / 2.0,
+        }
+    }));
+    let fixed: Vec<bool> = (0..all.len()).map(|k| k < obstacles.len()).collect();
+    crate::layout::separate(&mut all, &fixed, gap);
+    for (f, &k) in all[obstacles.len()..].iter().zip(&drawn) {
+        spots[k].u = f.x;
+        spots[k].v = f.y;
+    }
+}
+
 fn keep_on_table(
     spots: &mut [Spot],
     (u0, v0, u1, v1): (f64, f64, f64, f64),
@@ -797,7 +850,6 @@ fn table_colour(req: &Drawing) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::layout::Footprint;
     use crate::prompt::{MaskParams, Region, inpaint_mask};
     use rand::SeedableRng;
 

@@ -6,6 +6,7 @@
 //! Objects are oriented rectangles (the boxes of their masks along their principal axes),
 //! which contain the masks: rectangles that do not overlap mean objects that do not.
 
+use dallebot_types::Mask;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -33,6 +34,27 @@ impl Footprint {
         let [a, b] = self.axes();
         self.half_length * (a.0 * d.0 + a.1 * d.1).abs()
             + self.half_width * (b.0 * d.0 + b.1 * d.1).abs()
+    }
+
+    /// The footprint of a mask: centroid, principal angle, half extents containing every pixel.
+    pub fn of(mask: &Mask) -> Footprint {
+        let (angle, _, _) = mask.principal_axes();
+        let (cu, cv) = mask.centroid();
+        let (s, c) = angle.sin_cos();
+        let (mut l, mut w) = (0f64, 0f64);
+        for (u, v) in mask.pixels() {
+            let (x, y) = (u as f64 + 0.5 - cu, -(v as f64 + 0.5 - cv));
+            l = l.max((x * c + y * s).abs());
+            w = w.max((-x * s + y * c).abs());
+        }
+        // Half a pixel's diagonal, so the rectangle contains whole pixels.
+        Footprint {
+            x: cu,
+            y: cv,
+            angle,
+            half_length: l + 0.71,
+            half_width: w + 0.71,
+        }
     }
 
     /// Axis-aligned half extents.
@@ -70,6 +92,15 @@ pub fn any_overlap(f: &[Footprint], gap: f64) -> Option<(usize, usize)> {
         }
     }
     None
+}
+
+/// Whether an object that moves overlaps another: two that stay may touch (they are the
+/// real scene, where rectangles round objects lying close together often do).
+fn moving_overlap(f: &[Footprint], fixed: &[bool], gap: f64) -> bool {
+    (0..f.len()).any(|i| {
+        (i + 1..f.len())
+            .any(|j| !(fixed[i] && fixed[j]) && penetration(&f[i], &f[j], gap).is_some())
+    })
 }
 
 /// The area objects must stay in: (x0, y0, x1, y1), pixels.
@@ -186,7 +217,7 @@ pub fn correct_size_mismatch(
     for _ in 0..50 {
         separate(&mut out, fixed, gap);
         fit_in(&mut out, fixed, bounds)?;
-        if any_overlap(&out, gap).is_none() {
+        if !moving_overlap(&out, fixed, gap) {
             return Ok(out);
         }
     }
@@ -197,6 +228,35 @@ pub fn correct_size_mismatch(
         have_w: w,
         have_h: h,
     })
+}
+
+/// DALL-E-Bot-NF: the matched objects as [`correct_size_mismatch`] lays them out, then the
+/// real objects the first image had no twin for (`unmatched`) at random poses touching none.
+/// `fixed` objects stay; unmatched ones are not obstacles where they lie now, as they move.
+pub fn no_filtering(
+    goals: &[Footprint],
+    scales: &[f64],
+    fixed: &[bool],
+    unmatched: &[bool],
+    gap: f64,
+    bounds: Bounds,
+    rng: &mut impl Rng,
+) -> Result<Vec<Footprint>, LayoutError> {
+    let matched: Vec<usize> = (0..goals.len()).filter(|&k| !unmatched[k]).collect();
+    let at = |v: &[Footprint]| matched.iter().map(|&k| v[k]).collect::<Vec<_>>();
+    let sized = correct_size_mismatch(
+        &at(goals),
+        &matched.iter().map(|&k| scales[k]).collect::<Vec<_>>(),
+        &matched.iter().map(|&k| fixed[k]).collect::<Vec<_>>(),
+        gap,
+        bounds,
+    )?;
+    let mut out = goals.to_vec();
+    for (f, &k) in sized.into_iter().zip(&matched) {
+        out[k] = f;
+    }
+    let settled: Vec<bool> = unmatched.iter().map(|u| !u).collect();
+    random_no_collision(&out, &settled, gap, bounds, rng)
 }
 
 /// Rand-No-Coll: each movable object at a random pose in `bounds`, not touching any other.
@@ -386,6 +446,24 @@ mod tests {
     }
 
     #[test]
+    fn objects_that_stay_may_touch() {
+        // Two fixed rectangles overlap (a knife against a plate's corner); the movable one
+        // is pushed off them and the layout succeeds.
+        let goals = vec![
+            fp(300.0, 300.0, 0.0, 50.0, 50.0),
+            fp(340.0, 300.0, 0.0, 40.0, 5.0),
+            fp(310.0, 310.0, 0.0, 20.0, 10.0),
+        ];
+        let fixed = [true, true, false];
+        let out =
+            correct_size_mismatch(&goals, &[1.0; 3], &fixed, 2.0, (0.0, 0.0, 700.0, 700.0))
+                .unwrap();
+        assert_eq!(&out[..2], &goals[..2]);
+        assert!(!moving_overlap(&out, &fixed, 2.0 - 1e-9));
+        assert!(penetration(&out[0], &out[2], 2.0 - 1e-9).is_none());
+    }
+
+    #[test]
     fn larger_generated_objects_bring_the_real_ones_closer() {
         let goals = vec![
             fp(200.0, 350.0, 0.0, 20.0, 20.0),
@@ -401,6 +479,28 @@ mod tests {
         .unwrap();
         assert!(((out[1].x - out[0].x) - 300.0 / 1.25).abs() < 1e-9);
         assert!(((out[0].x + out[1].x) / 2.0 - 350.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn without_filtering_unmatched_objects_go_anywhere_free() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let bounds = (0.0, 0.0, 700.0, 700.0);
+        // Two matched objects (one fixed); the third had no twin and lies on the second's
+        // goal: it must move, and not onto either.
+        let goals = vec![
+            fp(200.0, 350.0, 0.0, 20.0, 10.0),
+            fp(500.0, 350.0, 0.0, 20.0, 10.0),
+            fp(500.0, 350.0, 0.3, 30.0, 10.0),
+        ];
+        let (fixed, unmatched) = ([true, false, false], [false, false, true]);
+        for _ in 0..50 {
+            let out =
+                no_filtering(&goals, &[1.0; 3], &fixed, &unmatched, 4.0, bounds, &mut rng)
+                    .unwrap();
+            assert_eq!(&out[..2], &goals[..2], "matched at scale 1 stay at their goals");
+            assert_eq!(any_overlap(&out, 4.0 - 1e-9), None);
+            assert_eq!((out[2].half_length, out[2].half_width), (30.0, 10.0));
+        }
     }
 
     #[test]

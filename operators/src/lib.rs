@@ -11,6 +11,7 @@
 // Pixel and channel loops index several parallel buffers at once; indices read clearer.
 #![allow(clippy::needless_range_loop)]
 
+pub mod autoregress;
 pub mod boxmask;
 pub mod caption;
 pub mod describe;
@@ -37,4 +38,5 @@ pub mod report;
 pub mod segment;
 pub mod segmenter;
 pub mod select;
+pub mod variant;
 pub mod vocabulary;

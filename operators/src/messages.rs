@@ -24,6 +24,29 @@ pub struct CameraInfo {
     /// Where the images came from (a seed, a file name).
     pub source: String,
     pub truth: Vec<Truth>,
+    /// The synthetic scene itself, so that the simulated world can be drawn again after
+    /// the arm moved its objects; none for a real camera.
+    pub scene: Option<dallebot_scene::Scene>,
+    /// Where the arm put objects in earlier steps of an auto-regressive run (the goal
+    /// pixels it was given); empty on a first view.
+    pub placed: Vec<Placement>,
+}
+
+/// An object the arm has placed: its noun and where it was put down, pixels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Placement {
+    pub noun: String,
+    pub x: f64,
+    pub y: f64,
+}
+
+/// The table as the simulated world looks after a step of the arm: the next view of an
+/// auto-regressive run (PNG images, 8-bit RGB and 16-bit depth in millimetres).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct View {
+    pub rgb: Vec<u8>,
+    pub depth: Vec<u8>,
+    pub info: CameraInfo,
 }
 
 /// What segmentation found.
@@ -129,6 +152,8 @@ pub struct Layout {
     pub initial: Vec<Footprint>,
     pub goal: Vec<Footprint>,
     pub fixed: Vec<bool>,
+    /// The auto-regressive variant's objects left for later steps (none for the others).
+    pub remaining: Vec<usize>,
 }
 
 /// Every object's initial and goal pose in the robot's base frame, its grasp point and the
@@ -163,18 +188,19 @@ pub struct Executed {
 }
 
 dallebot_shm::bincode_payload!(
-    CameraInfo => "dallebot/camera-info", 2;
+    CameraInfo => "dallebot/camera-info", 3;
     Objects => "dallebot/objects", 2;
-    Described => "dallebot/described";
+    Described => "dallebot/described", 2;
     Prompted => "dallebot/prompted";
     Candidates => "dallebot/candidates", 2;
     Resample => "dallebot/resample";
-    Selected => "dallebot/selected", 2;
+    Selected => "dallebot/selected", 3;
     Transforms => "dallebot/transforms";
-    Layout => "dallebot/layout";
+    Layout => "dallebot/layout", 2;
     Projected => "dallebot/projected";
     Planned => "dallebot/plan";
     Executed => "dallebot/executed";
+    View => "dallebot/view";
 );
 
 /// An RGB image as a frame.
@@ -237,6 +263,23 @@ pub fn png(img: &RgbImage) -> Vec<u8> {
     img.write_to(&mut out, image::ImageFormat::Png)
         .expect("PNG encoding into memory");
     out.into_inner()
+}
+
+/// PNG bytes of a 16-bit depth image.
+pub fn depth_png(img: &ImageBuffer<Luma<u16>, Vec<u16>>) -> Vec<u8> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Png)
+        .expect("PNG encoding into memory");
+    out.into_inner()
+}
+
+/// A 16-bit depth image from PNG bytes.
+pub fn depth_from_png(bytes: &[u8]) -> Result<ImageBuffer<Luma<u16>, Vec<u16>>, String> {
+    match image::load_from_memory_with_format(bytes, image::ImageFormat::Png) {
+        Ok(image::DynamicImage::ImageLuma16(d)) => Ok(d),
+        Ok(other) => Err(format!("a depth image must be 16-bit grey, not {:?}", other.color())),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 pub fn from_png(bytes: &[u8]) -> Result<RgbImage, String> {

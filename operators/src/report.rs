@@ -23,6 +23,17 @@ pub struct Parts {
     pub plan: Plan,
     pub projected: Projected,
     pub executed: Executed,
+    /// An auto-regressive run's steps so far, this one last (empty for the other methods).
+    pub steps: Vec<Step>,
+}
+
+/// One step of an auto-regressive run: the view it started from (PNG), its goal image (PNG)
+/// and the object it placed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub initial: Vec<u8>,
+    pub goal: Vec<u8>,
+    pub placed: String,
 }
 
 fn data_url(png: &[u8]) -> String {
@@ -225,6 +236,7 @@ pub fn html(p: &Parts) -> String {
             "measured"
         }
     );
+    steps_html(p, &mut s);
     scene_html(p, &mut s);
     prompt_html(p, &mut s);
     candidates_html(p, &mut s);
@@ -233,6 +245,27 @@ pub fn html(p: &Parts) -> String {
     s.push_str(&execution_html(p, &arranged));
     s.push_str("</body></html>\n");
     s
+}
+
+/// The auto-regressive run's goal images, one per step, beside the view each started from;
+/// the sections after it are about the last step.
+fn steps_html(p: &Parts, s: &mut String) {
+    if p.steps.is_empty() {
+        return;
+    }
+    let (w, h) = p.initial.dimensions();
+    let _ = write!(
+        s,
+        "<h2>Auto-regressive steps</h2><p>{} steps, one object each; every object placed is kept in the next generated image. The sections below are about the last step.</p>",
+        p.steps.len()
+    );
+    for (k, step) in p.steps.iter().enumerate() {
+        s.push_str("<div>");
+        let caption = |what: &str| format!("step {}: {what} ({})", k + 1, step.placed);
+        s.push_str(&figure(&step.initial, w, h, &[], &caption("the table as seen")));
+        s.push_str(&figure(&step.goal, w, h, &[], &caption("goal image")));
+        s.push_str("</div>");
+    }
 }
 
 /// The initial image with the objects found, and their nouns and captions.

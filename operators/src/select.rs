@@ -7,6 +7,7 @@
 use crate::describe::{DescribeError, Describer, cosine};
 use crate::segment::{self, Hint};
 use crate::segmenter::{SegmentError, Segmenter};
+use crate::variant::Filtering;
 use dallebot_types::Mask;
 use image::RgbImage;
 use pathfinding::prelude::{Matrix, kuhn_munkres};
@@ -18,7 +19,17 @@ pub struct Seen {
     pub mask: Mask,
     pub noun: String,
     pub movable: bool,
+    /// Put at its goal in an earlier step of the auto-regressive variant: kept where it is,
+    /// and an obstacle for what is placed next.
+    pub placed: bool,
     pub embedding: Vec<f32>,
+}
+
+impl Seen {
+    /// Whether the generator must keep it where it is: a stationary object, or one placed.
+    pub fn kept(&self) -> bool {
+        !self.movable || self.placed
+    }
 }
 
 /// Why a candidate was not used.
@@ -235,7 +246,12 @@ fn match_score(r: &Traits, g: &Traits, scale: f32, w: &MatchWeights) -> f32 {
 }
 
 /// Judges every candidate against the real objects and chooses the best.
-pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -> Selection {
+pub fn select(
+    real: &[Seen],
+    candidates: &[Vec<Seen>],
+    weights: &MatchWeights,
+    filtering: Filtering,
+) -> Selection {
     let mut verdicts = Vec::new();
     let real_traits: Vec<Traits> = real.iter().map(Traits::of).collect();
     for (c, generated) in candidates.iter().enumerate() {
@@ -251,12 +267,12 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -
             })
             .collect();
         let mut rejected = None;
-        if generated.len() != real.len() {
+        if generated.len() != real.len() && filtering == Filtering::Full {
             rejected = Some(Rejection::WrongCount {
                 expected: real.len(),
                 found: generated.len(),
             });
-        } else {
+        } else if filtering != Filtering::FirstImage {
             'pairs: for a in 0..generated.len() {
                 for b in a + 1..generated.len() {
                     if generated[a].movable
@@ -293,6 +309,10 @@ pub fn select(real: &[Seen], candidates: &[Vec<Seen>], weights: &MatchWeights) -
             score,
         });
     }
+    if filtering == Filtering::FirstImage {
+        let chosen = (!verdicts.is_empty()).then_some(0);
+        return Selection { verdicts, chosen };
+    }
     // Best total similarity; the earliest candidate wins a tie.
     let chosen = verdicts
         .iter()
@@ -322,6 +342,7 @@ pub fn seen_objects(
                 mask: m.clone(),
                 noun: desc.noun,
                 movable,
+                placed: false,
                 embedding: desc.embedding,
             })
         })
@@ -408,6 +429,7 @@ mod tests {
             mask: Mask::from_box(x, 10, 10, 10, |_, _| true),
             noun: "thing".into(),
             movable: true,
+            placed: false,
             embedding: emb.to_vec(),
         }
     }
@@ -423,6 +445,7 @@ mod tests {
             &real,
             &[missing, overlapping, worse, good],
             &MatchWeights::default(),
+            Filtering::Full,
         );
         assert_eq!(
             s.verdicts[0].rejected,
@@ -507,7 +530,7 @@ mod tests {
         let real = vec![at(0, 40, [1.0, 0.0]), at(60, 20, [0.0, 1.0])];
         let same = vec![at(100, 40, [1.0, 0.0]), at(160, 20, [0.0, 1.0])];
         let smaller = vec![at(100, 30, [1.0, 0.0]), at(160, 15, [0.0, 1.0])];
-        let s = select(&real, &[same, smaller], &MatchWeights::default());
+        let s = select(&real, &[same, smaller], &MatchWeights::default(), Filtering::Full);
         let (a, b) = (s.verdicts[0].score, s.verdicts[1].score);
         assert!((a - b).abs() < 0.01, "{a} {b}");
         assert_eq!(s.verdicts[1].matches, vec![Some(0), Some(1)]);
@@ -539,7 +562,7 @@ mod tests {
         let mut right = seen(30, [0.1, 1.0]);
         left.mask = disc(50.0, 60.0, 30.0, None);
         right.mask = disc(110.0, 60.0, 30.5, Some((50.0, 60.0, 30.0)));
-        let s = select(&real, &[vec![left, right]], &MatchWeights::default());
+        let s = select(&real, &[vec![left, right]], &MatchWeights::default(), Filtering::Full);
         assert_eq!(s.verdicts[0].rejected, None);
         assert_eq!(s.chosen, Some(0));
     }
@@ -551,8 +574,32 @@ mod tests {
             &real,
             &[vec![], vec![seen(0, [1.0, 0.0]), seen(50, [1.0, 0.0])]],
             &MatchWeights::default(),
+            Filtering::Full,
         );
         assert_eq!(s.chosen, None);
         assert!(s.verdicts.iter().all(|v| v.rejected.is_some()));
+    }
+
+    #[test]
+    fn the_variants_filter_less() {
+        let real = vec![seen(0, [1.0, 0.0]), seen(40, [0.0, 1.0])];
+        let missing = vec![seen(60, [0.0, 1.0])];
+        let overlapping = vec![seen(60, [0.0, 1.0]), seen(65, [1.0, 0.0])];
+        let good = vec![seen(60, [0.1, 1.0]), seen(20, [1.0, 0.1])];
+        let batch = [missing, overlapping, good];
+        let w = MatchWeights::default();
+        assert_eq!(select(&real, &batch, &w, Filtering::Full).chosen, Some(2));
+        // The auto-regressive variant takes the image that lacks an object (its one object
+        // matched) but still refuses overlaps.
+        let ar = select(&real, &batch, &w, Filtering::NoCount);
+        assert_eq!(ar.verdicts[0].rejected, None);
+        assert_eq!(ar.verdicts[0].matches, vec![None, Some(0)]);
+        assert!(ar.verdicts[1].rejected.is_some());
+        assert_eq!(ar.chosen, Some(2), "the best score still wins");
+        // No filtering: the first image, whatever it shows.
+        let nf = select(&real, &batch, &w, Filtering::FirstImage);
+        assert_eq!(nf.chosen, Some(0));
+        assert!(nf.verdicts.iter().all(|v| v.rejected.is_none()));
+        assert_eq!(nf.verdicts[1].matches.iter().flatten().count(), 2);
     }
 }

@@ -305,7 +305,21 @@ impl<'a> Validator<'a> {
         let mut params = BTreeMap::new();
         for p in &spec.params {
             let (text, at) = match (texts.remove(p.name), &p.default) {
-                (Some(t), _) => t,
+                (Some((text, at)), _) => match reference(&text) {
+                    None => (text, at),
+                    Some(r) => match self.resolve(r) {
+                        Ok(text) => (text, at),
+                        Err(why) => {
+                            self.push(
+                                Diagnostic::new(at, why)
+                                    .node(id)
+                                    .field(format!("params.{}", p.name))
+                                    .help("a value `${node.param}` takes another node's parameter (after `--set`): name a node of the descriptor and one of its parameters that has a value of its own"),
+                            );
+                            continue;
+                        }
+                    },
+                },
                 (None, Some(default)) => {
                     (default.to_string(), Location::Path(self.file.to_owned()))
                 }
@@ -348,6 +362,38 @@ impl<'a> Validator<'a> {
             }
         }
         Params(params)
+    }
+
+    /// The value of the parameter a `${node.param}` names: the descriptor's, overridden by
+    /// `--set`, or the operator's default. It must be a value, not another reference.
+    fn resolve(&self, (node, param): (&str, &str)) -> Result<String, String> {
+        let Some(&i) = self.ids.get(node) else {
+            return Err(format!("`${{{node}.{param}}}`: no node `{node}`"));
+        };
+        let Some(p) = self.specs[i].and_then(|spec| spec.param(param)) else {
+            return Err(format!("`${{{node}.{param}}}`: node `{node}` has no parameter `{param}`"));
+        };
+        let from_descriptor = self.d.nodes[i]
+            .params
+            .iter()
+            .find(|(k, _)| k.value == p.name)
+            .map(|(_, v)| v.value.clone());
+        let from_overrides = self
+            .overrides
+            .iter()
+            .rev()
+            .find(|o| o.node == node && o.param == p.name)
+            .map(|o| o.value.clone());
+        let text = from_overrides
+            .or(from_descriptor)
+            .or_else(|| p.default.as_ref().map(|d| d.to_string()))
+            .ok_or_else(|| format!("`${{{node}.{param}}}` has no value"))?;
+        if reference(&text).is_some() {
+            return Err(format!(
+                "`${{{node}.{param}}}` is itself a reference (`{text}`): refer to the parameter it names"
+            ));
+        }
+        Ok(text)
     }
 
     /// Every `--set` names a node of the descriptor.
@@ -457,6 +503,14 @@ fn check_endpoint(text: &str) -> Result<(), String> {
     port.parse::<u16>()
         .map_err(|_| format!("`{port}` is not a port number"))?;
     Ok(())
+}
+
+/// `(node, param)` when `text` is a whole `${node.param}`.
+fn reference(text: &str) -> Option<(&str, &str)> {
+    text.trim()
+        .strip_prefix("${")?
+        .strip_suffix('}')?
+        .split_once('.')
 }
 
 fn unknown_param(spec: &OperatorSpec, id: &str, name: &str, at: Location) -> Diagnostic {
@@ -682,6 +736,34 @@ mod tests {
             e.contains("no node `kk`") && e.contains("did you mean `k`?"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_parameter_may_take_another_nodes_value_after_overrides() {
+        let text = |j: &str| {
+            format!(
+                "{TICK}  - id: k\n    operator: constant\n    source: once\n    params: {{ value: 1 }}\n  - id: j\n    operator: constant\n    source: once\n    params: {{ value: \"{j}\" }}\n"
+            )
+        };
+        let load = |text: &str, set: &[&str]| {
+            let set: Vec<Override> = set.iter().map(|o| Override::parse(o).unwrap()).collect();
+            Dataflow::from_text("d.yaml", text, &crate::registry(), &set)
+        };
+        let value = |df: &Dataflow| df.nodes[2].params.f64("value").unwrap();
+        assert_eq!(value(&load(&text("${k.value}"), &[]).unwrap()), 1.0);
+        let df = load(&text("${k.value}"), &["k.value=2", "k.value=2.5"]).unwrap();
+        assert_eq!(value(&df), 2.5, "the last override, as for the node itself");
+        // A `--set` of the referring node itself wins over its reference.
+        let df = load(&text("${k.value}"), &["j.value=7"]).unwrap();
+        assert_eq!(value(&df), 7.0);
+        for (j, says) in [
+            ("${kk.value}", "no node `kk`"),
+            ("${k.colour}", "node `k` has no parameter `colour`"),
+            ("${j.value}", "is itself a reference"),
+        ] {
+            let e = load(&text(j), &[]).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("params.value"), "{j}: {e}");
+        }
     }
 
     #[test]

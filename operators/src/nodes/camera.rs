@@ -2,7 +2,9 @@
 
 use super::{failed, param, param_err};
 use crate::image_file;
-use crate::messages::{CameraInfo, depth_frame, rgb_frame};
+use crate::messages::{
+    CameraInfo, View, depth_frame, depth_from_png, from_png, rgb_frame,
+};
 use crate::project;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, Params, PortSpec, Registry,
@@ -93,6 +95,8 @@ impl Operator for CameraNode {
                     metres_per_pixel: scene.camera.metres_per_pixel(),
                     source: format!("synthetic scene, seed {seed}"),
                     truth: view.truth.clone(),
+                    scene: Some(scene),
+                    placed: Vec::new(),
                 };
                 (view.rgb, view.depth, info)
             }
@@ -133,12 +137,36 @@ impl Operator for CameraNode {
                     metres_per_pixel: cam.metres_per_pixel(),
                     source: rgb.clone(),
                     truth: Vec::new(),
+                    scene: None,
+                    placed: Vec::new(),
                 };
                 (img, d, info)
             }
         };
         ctx.send("rgb", &rgb_frame(&rgb))?;
         ctx.send("depth", &depth_frame(&depth))?;
+        ctx.send("info", &info)
+    }
+}
+
+/// The table as last seen: the camera's view, then each view the arm's steps leave (the
+/// auto-regressive loop), as one stream of images for the nodes that look at the table.
+struct ObserveNode;
+
+impl Operator for ObserveNode {
+    fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        if let Some(view) = ctx.input::<View>("after")? {
+            let rgb = from_png(&view.rgb).map_err(failed)?;
+            let depth = depth_from_png(&view.depth).map_err(failed)?;
+            ctx.send("rgb", &rgb_frame(&rgb))?;
+            ctx.send("depth", &depth_frame(&depth))?;
+            return ctx.send("info", &view.info);
+        }
+        let rgb: Frame = ctx.require("rgb")?;
+        let depth: Frame = ctx.require("depth")?;
+        let info: CameraInfo = ctx.require("info")?;
+        ctx.send("rgb", &rgb)?;
+        ctx.send("depth", &depth)?;
         ctx.send("info", &info)
     }
 }
@@ -217,6 +245,23 @@ pub(super) fn register(r: &mut Registry) {
             ),
         ],
         build: build_camera,
+    })
+    .register(OperatorSpec {
+        name: "observe",
+        summary: "the table as last seen: the camera's view, then the view each step of the arm leaves (auto-regressive loop)",
+        inputs: vec![
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<Frame>("depth"),
+            PortSpec::of::<CameraInfo>("info"),
+            PortSpec::of::<View>("after"),
+        ],
+        outputs: vec![
+            PortSpec::of::<Frame>("rgb"),
+            PortSpec::of::<Frame>("depth"),
+            PortSpec::of::<CameraInfo>("info"),
+        ],
+        params: vec![],
+        build: |_| Ok(Box::new(ObserveNode)),
     });
 }
 

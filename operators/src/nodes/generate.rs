@@ -8,6 +8,7 @@ use crate::messages::{
 };
 use crate::segmenter::Segmenter;
 use crate::select::{self, MatchWeights};
+use crate::variant::{Filtering, Variant};
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
@@ -50,7 +51,7 @@ impl Operator for ImagineNode {
             .map(|o| Object {
                 noun: &o.noun,
                 mask: &o.mask,
-                movable: o.movable,
+                movable: !o.kept(),
             })
             .collect();
         let req = Request {
@@ -265,6 +266,7 @@ fn drawable(d: &Described) -> Result<(), OperatorError> {
 }
 
 struct SelectNode {
+    filtering: Filtering,
     attempts: u32,
     history: Vec<String>,
     segmenter: Arc<dyn Segmenter>,
@@ -354,7 +356,7 @@ impl SelectNode {
         let kept: Vec<Mask> = d
             .objects
             .iter()
-            .filter(|o| !o.movable)
+            .filter(|o| o.kept())
             .map(|o| o.mask.clone())
             .collect();
         let (segmenter, describer) = (self.segmenter.clone(), self.describer.clone());
@@ -396,7 +398,7 @@ impl Operator for SelectNode {
                 "the real objects' embeddings have {real} values and the candidates' {generated}: give `describe.backend` and `select.embedder` the same backend"
             )));
         }
-        let s = select::select(&d.objects, &generated, &self.weights);
+        let s = select::select(&d.objects, &generated, &self.weights, self.filtering);
         match s.chosen {
             Some(k) => ctx.send(
                 "selected",
@@ -422,6 +424,10 @@ impl SelectNode {
         verdicts: &[select::Verdict],
         attempt: u32,
     ) -> Result<(), OperatorError> {
+        if attempt == 0 {
+            // A new goal (the auto-regressive variant asks for one per object).
+            self.history.clear();
+        }
         let rejected: Vec<(usize, String)> = verdicts
             .iter()
             .filter_map(|v| v.rejected.as_ref().map(|r| (v.candidate, r.to_string())))
@@ -551,6 +557,7 @@ fn imagine_spec() -> OperatorSpec {
 fn select_params() -> Vec<dallebot_node::ParamSpec> {
     use ParamKind::*;
     vec![
+        param("variant", Text, Some("dall-e-bot"), "the method, as `layout.mode` (dataflow.yaml says `${layout.mode}`): `nf` takes the first image unfiltered, `ar` does not reject a wrong count"),
         param("attempts", Int, Some("3"), "batches to try before giving up").within(1.0, 100.0),
         param("segmenter", Text, Some("classical"), "segmenter of the candidates, as `segment.backend`: `classical`, `onnx` or `fused`"),
         param("model", Text, Some(""), "as `segment.model`: the instance-segmentation model for `onnx`"),
@@ -579,7 +586,9 @@ fn select_spec() -> OperatorSpec {
         params: select_params(),
         build: |p| {
             let models = p.text("models")?;
+            let variant: Variant = p.text("variant")?.parse().map_err(|e| param_err("variant", e))?;
             Ok(Box::new(SelectNode {
+                filtering: variant.filtering(),
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
                 batch: Vec::new(),

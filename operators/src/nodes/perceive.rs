@@ -2,7 +2,8 @@
 
 use super::{describer, failed, list, param, param_err, param_from, segmenter};
 use crate::describe::Describer;
-use crate::messages::{Described, Objects, Prompted, frame_rgb};
+use crate::autoregress;
+use crate::messages::{CameraInfo, Described, Objects, Prompted, frame_rgb};
 use crate::prompt::{self, MaskParams, Region};
 use crate::segment;
 use crate::segmenter::Segmenter;
@@ -47,6 +48,7 @@ impl Operator for DescribeNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let rgb = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
         let objects: Objects = ctx.require("objects")?;
+        let info: CameraInfo = ctx.require("info")?;
         let mut seen = Vec::new();
         let mut captions = Vec::new();
         for (k, m) in objects.masks.iter().enumerate() {
@@ -58,11 +60,14 @@ impl Operator for DescribeNode {
             seen.push(Seen {
                 mask: m.clone(),
                 movable: !self.stationary.contains(&desc.noun),
+                placed: false,
                 noun: desc.noun,
                 embedding: desc.embedding,
             });
             captions.push(desc.caption);
         }
+        // An auto-regressive run's later views: what the arm put down stays (8 cm).
+        autoregress::mark_placed(&mut seen, &info.placed, 0.08 / info.metres_per_pixel);
         ctx.send(
             "described",
             &Described {
@@ -104,7 +109,7 @@ impl Operator for PromptNode {
             .iter()
             .map(|o| Region {
                 mask: &o.mask,
-                movable: o.movable,
+                movable: !o.kept(),
             })
             .collect();
         let mask = prompt::inpaint_mask(d.width, d.height, &d.table, &regions, &self.mask);
@@ -192,6 +197,7 @@ fn describe_spec() -> OperatorSpec {
         inputs: vec![
             PortSpec::of::<Frame>("rgb"),
             PortSpec::of::<Objects>("objects"),
+            PortSpec::of::<CameraInfo>("info"),
         ],
         outputs: vec![PortSpec::of::<Described>("described")],
         params: vec![

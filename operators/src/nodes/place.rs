@@ -1,7 +1,9 @@
 //! From the chosen goal to a plan: pose per object, layout, projection to the robot, pick-and-place order [III-E].
 
 use super::{failed, param, param_err, param_from};
+use crate::autoregress;
 use crate::layout::{self, Footprint};
+use crate::variant::Variant;
 use crate::messages::{
     CameraInfo, Described, Layout, Planned, Projected, Selected, Transforms, frame_depth,
     frame_rgb, from_png,
@@ -13,7 +15,7 @@ use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
 use dallebot_shm::frame::Frame;
-use dallebot_types::{Mask, PixelPoint, Plan, PlanObject, PlanStep, Pose3, wrap_angle};
+use dallebot_types::{PixelPoint, Plan, PlanObject, PlanStep, Pose3, wrap_angle};
 
 struct PoseNode {
     params: pose::Params,
@@ -42,27 +44,6 @@ impl Operator for PoseNode {
     }
 }
 
-/// The footprint of a mask: centroid, principal angle, half extents containing every pixel.
-pub fn footprint(mask: &Mask) -> Footprint {
-    let (angle, _, _) = mask.principal_axes();
-    let (cu, cv) = mask.centroid();
-    let (s, c) = angle.sin_cos();
-    let (mut l, mut w) = (0f64, 0f64);
-    for (u, v) in mask.pixels() {
-        let (x, y) = (u as f64 + 0.5 - cu, -(v as f64 + 0.5 - cv));
-        l = l.max((x * c + y * s).abs());
-        w = w.max((-x * s + y * c).abs());
-    }
-    // Half a pixel's diagonal, so the rectangle contains whole pixels.
-    Footprint {
-        x: cu,
-        y: cv,
-        angle,
-        half_length: l + 0.71,
-        half_width: w + 0.71,
-    }
-}
-
 /// The indices of the objects that are not supports (stationary objects others may be put
 /// on).
 fn not_supports(d: &Described) -> Vec<usize> {
@@ -84,7 +65,7 @@ fn pick<T: Copy>(v: &[T], keep: &[usize]) -> Vec<T> {
 }
 
 struct LayoutNode {
-    mode: String,
+    variant: Variant,
     gap: f64,
 }
 
@@ -92,14 +73,27 @@ impl Operator for LayoutNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let d: Described = ctx.require("described")?;
         let t: Transforms = ctx.require("transforms")?;
-        let initial: Vec<Footprint> = d.objects.iter().map(|o| footprint(&o.mask)).collect();
-        let fixed: Vec<bool> = d
-            .objects
-            .iter()
-            .zip(&t.transforms)
-            .map(|(o, t)| !o.movable || t.is_none())
+        let initial: Vec<Footprint> = d.objects.iter().map(|o| Footprint::of(&o.mask)).collect();
+        let n = d.objects.len();
+        let matched: Vec<bool> = t.transforms.iter().map(Option::is_some).collect();
+        // The auto-regressive variant moves one object per step; the rest wait their turn.
+        let next = (self.variant == Variant::Ar)
+            .then(|| autoregress::next_object(&d.objects, &matched))
+            .flatten();
+        let remaining: Vec<usize> = match self.variant {
+            Variant::Ar => (0..n)
+                .filter(|&k| d.objects[k].movable && !d.objects[k].placed && Some(k) != next)
+                .collect(),
+            _ => Vec::new(),
+        };
+        let fixed: Vec<bool> = (0..n)
+            .map(|k| match self.variant {
+                Variant::Ar => Some(k) != next,
+                // Without filtering an object without a twin moves too, to a random place.
+                Variant::Nf => !d.objects[k].movable,
+                _ => !d.objects[k].movable || !matched[k],
+            })
             .collect();
-        let bounds = table_bounds(&d);
         let goals: Vec<Footprint> = initial
             .iter()
             .zip(&t.transforms)
@@ -113,31 +107,24 @@ impl Operator for LayoutNode {
                 None => *f,
             })
             .collect();
+        let scales: Vec<f64> = t
+            .transforms
+            .iter()
+            .map(|t| t.map_or(1.0, |t| t.scale))
+            .collect();
         // Stationary objects are supports: others may be put on them (fruit in the basket),
         // so they take no part in collisions; unmatched objects stay and are obstacles.
         let keep = not_supports(&d);
-        let (fixed_k, initial_k, goals_k) = (
-            pick(&fixed, &keep),
-            pick(&initial, &keep),
-            pick(&goals, &keep),
-        );
-        let goal_k = match self.mode.as_str() {
-            "dall-e-bot" => {
-                let scales: Vec<f64> = t
-                    .transforms
-                    .iter()
-                    .map(|t| t.map_or(1.0, |t| t.scale))
-                    .collect();
-                let scales = pick(&scales, &keep);
-                layout::correct_size_mismatch(&goals_k, &scales, &fixed_k, self.gap, bounds)
-            }
-            "rand-no-coll" => {
-                layout::random_no_collision(&initial_k, &fixed_k, self.gap, bounds, ctx.rng())
-            }
-            "geometric" => layout::geometric(&initial_k, &fixed_k, self.gap, bounds),
-            other => return Err(param_err("mode", format!("unknown mode `{other}`"))),
-        }
-        .map_err(failed)?;
+        let unmatched: Vec<bool> = (0..n).map(|k| !fixed[k] && !matched[k]).collect();
+        let goal_k = self
+            .goals(
+                ctx,
+                [&initial, &goals].map(|v| pick(v, &keep)),
+                &pick(&scales, &keep),
+                [&fixed, &unmatched].map(|v| pick(v, &keep)),
+                table_bounds(&d),
+            )
+            .map_err(failed)?;
         let mut goal = initial.clone();
         for (g, &k) in goal_k.into_iter().zip(&keep) {
             goal[k] = g;
@@ -145,12 +132,48 @@ impl Operator for LayoutNode {
         ctx.send(
             "layout",
             &Layout {
-                mode: self.mode.clone(),
+                mode: self.variant.name().to_owned(),
                 initial,
                 goal,
                 fixed,
+                remaining,
             },
         )
+    }
+}
+
+impl LayoutNode {
+    /// The variant's goal footprints of the objects that take part in collisions.
+    fn goals(
+        &self,
+        ctx: &mut Context<'_>,
+        [initial, goals]: [Vec<Footprint>; 2],
+        scales: &[f64],
+        [fixed, unmatched]: [Vec<bool>; 2],
+        bounds: layout::Bounds,
+    ) -> Result<Vec<Footprint>, layout::LayoutError> {
+        let gap = self.gap;
+        match self.variant {
+            Variant::DallEBot => {
+                layout::correct_size_mismatch(&goals, scales, &fixed, gap, bounds)
+            }
+            Variant::Nf => {
+                layout::no_filtering(&goals, scales, &fixed, &unmatched, gap, bounds, ctx.rng())
+            }
+            // No size-mismatch correction, collisions still pushed apart; an object the
+            // image had no twin for goes to a random free place.
+            Variant::Ar if unmatched.contains(&true) => {
+                layout::random_no_collision(&initial, &fixed, gap, bounds, ctx.rng())
+            }
+            Variant::Ar => {
+                let ones = vec![1.0; goals.len()];
+                layout::correct_size_mismatch(&goals, &ones, &fixed, gap, bounds)
+            }
+            Variant::RandNoColl => {
+                layout::random_no_collision(&initial, &fixed, gap, bounds, ctx.rng())
+            }
+            Variant::Geometric => layout::geometric(&initial, &fixed, gap, bounds),
+        }
     }
 }
 
@@ -335,15 +358,12 @@ pub(super) fn register(r: &mut Registry) {
         inputs: vec![PortSpec::of::<Transforms>("transforms"), PortSpec::of::<Described>("described")],
         outputs: vec![PortSpec::of::<Layout>("layout")],
         params: vec![
-            param("mode", Text, Some("dall-e-bot"), "dall-e-bot, rand-no-coll or geometric"),
+            param("mode", Text, Some("dall-e-bot"), "the method (paper IV-B): dall-e-bot, nf (no filtering), ar (auto-regressive: one object per generated image, closed loop), rand-no-coll or geometric; `select` and `arm` follow it"),
             param("gap", Float, Some("4"), "least distance between objects, pixels").within(0.0, 256.0),
         ],
         build: |p| {
-            let mode = p.text("mode")?.to_owned();
-            if !["dall-e-bot", "rand-no-coll", "geometric"].contains(&mode.as_str()) {
-                return Err(param_err("mode", format!("unknown mode `{mode}`: use dall-e-bot, rand-no-coll or geometric")));
-            }
-            Ok(Box::new(LayoutNode { mode, gap: p.f64("gap")? }))
+            let variant = p.text("mode")?.parse().map_err(|e| param_err("mode", e))?;
+            Ok(Box::new(LayoutNode { variant, gap: p.f64("gap")? }))
         },
     })
     .register(OperatorSpec {
