@@ -137,9 +137,17 @@ mod tests {
             y: 15.0,
         };
         // The knife lies nearer to where the fork was put, but the fork is the fork.
-        mark_placed(&mut objects, &[put("fork", 22.0), put("plate", 300.0)], 30.0);
+        mark_placed(
+            &mut objects,
+            &[put("fork", 22.0), put("plate", 300.0)],
+            30.0,
+        );
         let placed: Vec<bool> = objects.iter().map(|o| o.placed).collect();
-        assert_eq!(placed, [true, false, false], "the plate is too far to be it");
+        assert_eq!(
+            placed,
+            [true, false, false],
+            "the plate is too far to be it"
+        );
         assert_eq!(next_object(&objects, &[true, true, true]), Some(2));
         assert_eq!(next_object(&objects, &[true, true, false]), Some(1));
         objects[1].placed = true;
@@ -185,7 +193,10 @@ mod tests {
         let turned = dallebot_types::wrap_angle(q.theta - p.theta);
         assert!((turned - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         for k in 1..scene.objects.len() {
-            assert_eq!(after.objects[k], scene.objects[k], "only the moved one moves");
+            assert_eq!(
+                after.objects[k], scene.objects[k],
+                "only the moved one moves"
+            );
         }
         let slip = Slip {
             distance: 0.005,
@@ -194,6 +205,9 @@ mod tests {
         let slipped = moved_scene(&scene, &view.truth, &camera_to_base, &moves, slip, &mut rng);
         let s = slipped.objects[j].pose;
         let off = (s.x - q.x).hypot(s.y - q.y);
-        assert!(off <= 0.005 + 1e-12 && dallebot_types::wrap_angle(s.theta - q.theta).abs() <= 0.05 + 1e-12);
+        assert!(
+            off <= 0.005 + 1e-12
+                && dallebot_types::wrap_angle(s.theta - q.theta).abs() <= 0.05 + 1e-12
+        );
     }
 }

@@ -583,7 +583,9 @@ fn clear_of_kept(
     if obstacles.is_empty() {
         return;
     }
-    let drawn: Vec<usize> = (0..spots.len()).filter(|&k| !in_basket(&spots[k])).collect();
+    let drawn: Vec<usize> = (0..spots.len())
+        .filter(|&k| !in_basket(&spots[k]))
+        .collect();
     let mut all = obstacles.clone();
     all.extend(drawn.iter().map(|&k| {
         let (l, w) = size(spots[k].class);

@@ -455,9 +455,8 @@ mod tests {
             fp(310.0, 310.0, 0.0, 20.0, 10.0),
         ];
         let fixed = [true, true, false];
-        let out =
-            correct_size_mismatch(&goals, &[1.0; 3], &fixed, 2.0, (0.0, 0.0, 700.0, 700.0))
-                .unwrap();
+        let out = correct_size_mismatch(&goals, &[1.0; 3], &fixed, 2.0, (0.0, 0.0, 700.0, 700.0))
+            .unwrap();
         assert_eq!(&out[..2], &goals[..2]);
         assert!(!moving_overlap(&out, &fixed, 2.0 - 1e-9));
         assert!(penetration(&out[0], &out[2], 2.0 - 1e-9).is_none());
@@ -495,9 +494,12 @@ mod tests {
         let (fixed, unmatched) = ([true, false, false], [false, false, true]);
         for _ in 0..50 {
             let out =
-                no_filtering(&goals, &[1.0; 3], &fixed, &unmatched, 4.0, bounds, &mut rng)
-                    .unwrap();
-            assert_eq!(&out[..2], &goals[..2], "matched at scale 1 stay at their goals");
+                no_filtering(&goals, &[1.0; 3], &fixed, &unmatched, 4.0, bounds, &mut rng).unwrap();
+            assert_eq!(
+                &out[..2],
+                &goals[..2],
+                "matched at scale 1 stay at their goals"
+            );
             assert_eq!(any_overlap(&out, 4.0 - 1e-9), None);
             assert_eq!((out[2].half_length, out[2].half_width), (30.0, 10.0));
         }

@@ -277,7 +277,10 @@ pub fn depth_png(img: &ImageBuffer<Luma<u16>, Vec<u16>>) -> Vec<u8> {
 pub fn depth_from_png(bytes: &[u8]) -> Result<ImageBuffer<Luma<u16>, Vec<u16>>, String> {
     match image::load_from_memory_with_format(bytes, image::ImageFormat::Png) {
         Ok(image::DynamicImage::ImageLuma16(d)) => Ok(d),
-        Ok(other) => Err(format!("a depth image must be 16-bit grey, not {:?}", other.color())),
+        Ok(other) => Err(format!(
+            "a depth image must be 16-bit grey, not {:?}",
+            other.color()
+        )),
         Err(e) => Err(e.to_string()),
     }
 }

@@ -262,7 +262,13 @@ fn steps_html(p: &Parts, s: &mut String) {
     for (k, step) in p.steps.iter().enumerate() {
         s.push_str("<div>");
         let caption = |what: &str| format!("step {}: {what} ({})", k + 1, step.placed);
-        s.push_str(&figure(&step.initial, w, h, &[], &caption("the table as seen")));
+        s.push_str(&figure(
+            &step.initial,
+            w,
+            h,
+            &[],
+            &caption("the table as seen"),
+        ));
         s.push_str(&figure(&step.goal, w, h, &[], &caption("goal image")));
         s.push_str("</div>");
     }

@@ -530,7 +530,12 @@ mod tests {
         let real = vec![at(0, 40, [1.0, 0.0]), at(60, 20, [0.0, 1.0])];
         let same = vec![at(100, 40, [1.0, 0.0]), at(160, 20, [0.0, 1.0])];
         let smaller = vec![at(100, 30, [1.0, 0.0]), at(160, 15, [0.0, 1.0])];
-        let s = select(&real, &[same, smaller], &MatchWeights::default(), Filtering::Full);
+        let s = select(
+            &real,
+            &[same, smaller],
+            &MatchWeights::default(),
+            Filtering::Full,
+        );
         let (a, b) = (s.verdicts[0].score, s.verdicts[1].score);
         assert!((a - b).abs() < 0.01, "{a} {b}");
         assert_eq!(s.verdicts[1].matches, vec![Some(0), Some(1)]);
@@ -562,7 +567,12 @@ mod tests {
         let mut right = seen(30, [0.1, 1.0]);
         left.mask = disc(50.0, 60.0, 30.0, None);
         right.mask = disc(110.0, 60.0, 30.5, Some((50.0, 60.0, 30.0)));
-        let s = select(&real, &[vec![left, right]], &MatchWeights::default(), Filtering::Full);
+        let s = select(
+            &real,
+            &[vec![left, right]],
+            &MatchWeights::default(),
+            Filtering::Full,
+        );
         assert_eq!(s.verdicts[0].rejected, None);
         assert_eq!(s.chosen, Some(0));
     }

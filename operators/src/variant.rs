@@ -106,6 +106,9 @@ mod tests {
             assert_eq!(v.name().parse::<Variant>(), Ok(v));
         }
         let e = "nff".parse::<Variant>().unwrap_err();
-        assert!(e.contains("dall-e-bot, nf, ar, rand-no-coll, geometric"), "{e}");
+        assert!(
+            e.contains("dall-e-bot, nf, ar, rand-no-coll, geometric"),
+            "{e}"
+        );
     }
 }

@@ -371,7 +371,9 @@ impl<'a> Validator<'a> {
             return Err(format!("`${{{node}.{param}}}`: no node `{node}`"));
         };
         let Some(p) = self.specs[i].and_then(|spec| spec.param(param)) else {
-            return Err(format!("`${{{node}.{param}}}`: node `{node}` has no parameter `{param}`"));
+            return Err(format!(
+                "`${{{node}.{param}}}`: node `{node}` has no parameter `{param}`"
+            ));
         };
         let from_descriptor = self.d.nodes[i]
             .params

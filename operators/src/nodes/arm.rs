@@ -3,16 +3,14 @@
 
 use super::{failed, param, param_err, param_from};
 use crate::autoregress::{Moved, Slip, moved_scene};
-use crate::messages::{
-    CameraInfo, Executed, Layout, Placement, Planned, View, depth_png, png,
-};
-use dallebot_types::Plan;
+use crate::messages::{CameraInfo, Executed, Layout, Placement, Planned, View, depth_png, png};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
 use dallebot_bridge::sim::SimPanda;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
+use dallebot_types::Plan;
 
 struct ArmNode {
     config: Config,

@@ -2,9 +2,7 @@
 
 use super::{failed, param, param_err};
 use crate::image_file;
-use crate::messages::{
-    CameraInfo, View, depth_frame, depth_from_png, from_png, rgb_frame,
-};
+use crate::messages::{CameraInfo, View, depth_frame, depth_from_png, from_png, rgb_frame};
 use crate::project;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, Params, PortSpec, Registry,

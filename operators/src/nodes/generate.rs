@@ -586,7 +586,10 @@ fn select_spec() -> OperatorSpec {
         params: select_params(),
         build: |p| {
             let models = p.text("models")?;
-            let variant: Variant = p.text("variant")?.parse().map_err(|e| param_err("variant", e))?;
+            let variant: Variant = p
+                .text("variant")?
+                .parse()
+                .map_err(|e| param_err("variant", e))?;
             Ok(Box::new(SelectNode {
                 filtering: variant.filtering(),
                 attempts: p.i64("attempts")?.max(1) as u32,

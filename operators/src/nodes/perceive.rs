@@ -1,8 +1,8 @@
 //! Perception of the initial scene: segment, describe, and the prompt and inpainting mask [III-B, III-C].
 
 use super::{describer, failed, list, param, param_err, param_from, segmenter};
-use crate::describe::Describer;
 use crate::autoregress;
+use crate::describe::Describer;
 use crate::messages::{CameraInfo, Described, Objects, Prompted, frame_rgb};
 use crate::prompt::{self, MaskParams, Region};
 use crate::segment;

@@ -3,7 +3,6 @@
 use super::{failed, param, param_err, param_from};
 use crate::autoregress;
 use crate::layout::{self, Footprint};
-use crate::variant::Variant;
 use crate::messages::{
     CameraInfo, Described, Layout, Planned, Projected, Selected, Transforms, frame_depth,
     frame_rgb, from_png,
@@ -11,6 +10,7 @@ use crate::messages::{
 use crate::plan;
 use crate::pose;
 use crate::project::{self, Projector};
+use crate::variant::Variant;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
 };
@@ -154,9 +154,7 @@ impl LayoutNode {
     ) -> Result<Vec<Footprint>, layout::LayoutError> {
         let gap = self.gap;
         match self.variant {
-            Variant::DallEBot => {
-                layout::correct_size_mismatch(&goals, scales, &fixed, gap, bounds)
-            }
+            Variant::DallEBot => layout::correct_size_mismatch(&goals, scales, &fixed, gap, bounds),
             Variant::Nf => {
                 layout::no_filtering(&goals, scales, &fixed, &unmatched, gap, bounds, ctx.rng())
             }

@@ -1,0 +1,132 @@
+//! The paper's variants of DALL-E-Bot (Section IV-B) on the embedded default, end to end:
+//! `layout.mode=nf` takes the first generated image unfiltered; `layout.mode=ar` places one
+//! object per goal image, closed loop on the simulated arm; both replay bit for bit.
+
+mod common;
+use common::*;
+use dallebot::record::Recording;
+use dallebot_operators::messages::{CameraInfo, Layout, Planned, Selected};
+use std::path::Path;
+
+/// Runs the pipeline in `mode`, recording, and checks the recording replays.
+fn run(mode: &str, dir: &Path) -> Recording {
+    let rec = dir.join(format!("{mode}.mcap"));
+    let out = dir.join(mode);
+    let o = dallebot(&[
+        "run",
+        "dataflow.yaml",
+        "--set",
+        &format!("layout.mode={mode}"),
+        "--set",
+        &format!("report.out={}", path_str(&out)),
+        "--record",
+        path_str(&rec),
+    ]);
+    assert!(o.status.success(), "{mode}: {}", stderr(&o));
+    let o = dallebot(&["replay", "--check", path_str(&rec)]);
+    assert!(o.status.success(), "{mode}: {}", stderr(&o));
+    assert!(stdout(&o).contains("check passed"), "{}", stdout(&o));
+    Recording::open(&rec).unwrap()
+}
+
+fn decoded<P: dallebot::shm::Payload>(rec: &Recording, stream: &str) -> Vec<P> {
+    rec.stream(stream)
+        .unwrap_or_else(|| panic!("no stream `{stream}`"))
+        .messages
+        .iter()
+        .map(|m| m.decode::<P>().unwrap())
+        .collect()
+}
+
+#[test]
+fn no_filtering_takes_the_first_image() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = run("nf", dir.path());
+    let selected: Vec<Selected> = decoded(&rec, "select/selected");
+    assert_eq!(selected.len(), 1);
+    let s = &selected[0];
+    assert_eq!(
+        (s.attempt, s.chosen),
+        (0, 0),
+        "the first image of the first batch"
+    );
+    assert!(
+        s.verdicts.iter().all(|v| v.rejected.is_none()),
+        "nothing filtered"
+    );
+    assert!(decoded::<dallebot_operators::messages::Resample>(&rec, "select/resample").is_empty());
+    let layout: Vec<Layout> = decoded(&rec, "layout/layout");
+    assert_eq!(layout[0].mode, "nf");
+    let report = std::fs::read_to_string(dir.path().join("nf/report.html")).unwrap();
+    assert!(
+        report.contains("Candidates (batch 0)"),
+        "the report shows the goal image"
+    );
+}
+
+#[test]
+fn the_auto_regressive_variant_places_one_object_per_goal_image_closed_loop() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = run("ar", dir.path());
+    let plans: Vec<Planned> = decoded(&rec, "plan/plan");
+    let views: Vec<CameraInfo> = decoded(&rec, "observe/info");
+    let layouts: Vec<Layout> = decoded(&rec, "layout/layout");
+    let first = &plans[0].0;
+    let movable = first.objects.iter().filter(|o| o.movable).count();
+    assert!(movable >= 3, "{movable} movable objects");
+    assert_eq!(plans.len(), movable, "one step per movable object");
+    assert_eq!(
+        views.len(),
+        movable,
+        "the camera's view, then one per step but the last"
+    );
+    let mut placed = Vec::new();
+    for (k, (Planned(plan), layout)) in plans.iter().zip(&layouts).enumerate() {
+        let moved: Vec<usize> = plan.steps.iter().map(|s| s.object).collect();
+        assert!(
+            !moved.is_empty() && moved.iter().all(|&o| o == moved[0]),
+            "step {k}: {moved:?}"
+        );
+        assert_eq!(layout.remaining.len(), movable - k - 1, "step {k}");
+        placed.push(plan.label(moved[0]).to_owned());
+        // Each view knows what the arm put down before it.
+        assert_eq!(views[k].placed.len(), k, "view {k}");
+    }
+    placed.sort();
+    let mut nouns: Vec<String> = first
+        .objects
+        .iter()
+        .filter(|o| o.movable)
+        .map(|o| o.label.clone())
+        .collect();
+    nouns.sort();
+    assert_eq!(placed, nouns, "every movable object placed once");
+    // Closed loop: each later view is the simulated table drawn again, so it differs from
+    // the one before it.
+    let rgb = &rec.stream("observe/rgb").unwrap().messages;
+    for w in rgb.windows(2) {
+        assert_ne!(w[0].payload, w[1].payload, "a step changed the table");
+    }
+    let report = std::fs::read_to_string(dir.path().join("ar/report.html")).unwrap();
+    assert!(
+        report.contains("Auto-regressive steps"),
+        "{}",
+        &report[..200]
+    );
+    assert_eq!(
+        report.matches("goal image (").count(),
+        movable,
+        "every step's goal image is in the report"
+    );
+}
+
+#[test]
+fn a_variant_name_is_checked() {
+    let o = dallebot(&[
+        "run",
+        "dataflow.yaml",
+        "--set",
+        "layout.mode=autoregressive",
+    ]);
+    assert_clear_failure(&o, &["layout", "unknown mode `autoregressive`", "nf, ar"]);
+}
