@@ -130,3 +130,31 @@ fn a_variant_name_is_checked() {
     ]);
     assert_clear_failure(&o, &["layout", "unknown mode `autoregressive`", "nf, ar"]);
 }
+
+/// A partial arrangement to complete (paper IV-C): the kept objects stay where they are,
+/// only the missing one moves, by inpainting or by the Geometric baseline.
+#[test]
+fn kept_objects_stay_and_only_the_missing_one_moves() {
+    let dir = tempfile::tempdir().unwrap();
+    for mode in ["dall-e-bot", "geometric"] {
+        let out = dir.path().join(mode);
+        let o = dallebot(&[
+            "run",
+            "dataflow.yaml",
+            "--set",
+            "describe.keep=plate,knife,spoon,mug",
+            "--set",
+            &format!("layout.mode={mode}"),
+            "--set",
+            &format!("report.out={}", path_str(&out)),
+        ]);
+        assert!(o.status.success(), "{mode}: {}", stderr(&o));
+        let plan: dallebot_types::Plan =
+            serde_json::from_str(&std::fs::read_to_string(out.join("plan.json")).unwrap()).unwrap();
+        let moved: Vec<&str> = plan.steps.iter().map(|s| plan.label(s.object)).collect();
+        assert_eq!(moved, ["fork"], "{mode}");
+        for o in plan.objects.iter().filter(|o| o.label != "fork") {
+            assert_eq!(o.initial_px, o.goal_px, "{mode}: the {} stays", o.label);
+        }
+    }
+}

@@ -592,7 +592,8 @@ fn clear_of_kept(
         Footprint {
             x: spots[k].u,
             y: spots[k].v,
-            angle: spots[k].theta,
+            // A spot's angle turns the other way round from a footprint's.
+            angle: -spots[k].theta,
             half_length: l / 2.0,
             half_width: w / 2.0,
         }
@@ -919,6 +920,53 @@ mod tests {
                 .any(|c| c.arrangement.contains("fruit in the basket"))
         );
         assert!(a.iter().any(|c| c.injected_failure.is_some()));
+    }
+
+    /// The auto-regressive variant's later steps: a plate placed earlier is kept, the
+    /// cutlery is laid around it, and nothing is drawn over it or over a kept mug.
+    #[test]
+    fn a_kept_plate_anchors_the_setting_and_kept_objects_are_not_drawn_over() {
+        let initial = RgbImage::from_pixel(700, 700, image::Rgb([150, 110, 70]));
+        let table = Mask::from_box(0, 0, 700, 700, |_, _| true);
+        let disc = |cu: f64, cv: f64, r: f64| {
+            Mask::from_box(0, 0, 700, 700, |u, v| {
+                (u as f64 + 0.5 - cu).hypot(v as f64 + 0.5 - cv) <= r
+            })
+        };
+        let (plate, mug) = (disc(250.0, 300.0, 130.0), disc(420.0, 300.0, 45.0));
+        let mask = inpaint_mask(700, 700, &table, &[], &MaskParams::default());
+        let movable = [Class::Fork, Class::Knife, Class::Spoon];
+        let kept = [(Class::Plate, &plate), (Class::Mug, &mug)];
+        let req = request(&initial, &mask, &movable, &kept);
+        let size = |c: Class| size_px(c, req.metres_per_pixel);
+        let obstacles = [Footprint::of(&plate), Footprint::of(&mug)];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..20 {
+            let (name, spots) = arrange(&req, &size, &mut rng);
+            assert!(name.contains("place setting"), "{name}");
+            assert_eq!(spots.len(), 3, "the plate is not drawn again: {spots:?}");
+            for s in &spots {
+                let (l, w) = size(s.class);
+                let f = Footprint {
+                    x: s.u,
+                    y: s.v,
+                    angle: -s.theta,
+                    half_length: l / 2.0,
+                    half_width: w / 2.0,
+                };
+                for o in &obstacles {
+                    assert!(
+                        crate::layout::penetration(o, &f, 0.0).is_none(),
+                        "{s:?} on {o:?}"
+                    );
+                }
+                // Laid beside the kept plate, not anywhere on the table.
+                assert!(
+                    (s.v - 300.0).abs() < 200.0 && (s.u - 250.0).abs() < 400.0,
+                    "{s:?}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -377,6 +377,85 @@ pub fn geometric(
     Ok(out)
 }
 
+/// Geometric, completing a partial arrangement (paper Section IV-C): each movable object on
+/// the line through the centroids of the two fixed objects nearest each other, as close to
+/// a fixed object as it can lie without touching one, turned as the fixed object nearest to
+/// it. Fewer than two fixed objects: [`geometric`].
+pub fn geometric_completion(
+    objects: &[Footprint],
+    fixed: &[bool],
+    gap: f64,
+    bounds: Bounds,
+) -> Result<Vec<Footprint>, LayoutError> {
+    let anchors: Vec<usize> = (0..objects.len()).filter(|&k| fixed[k]).collect();
+    let centre_distance = |a: &Footprint, b: &Footprint| (a.x - b.x).hypot(a.y - b.y);
+    let Some((a, b)) = anchors
+        .iter()
+        .flat_map(|&i| {
+            anchors
+                .iter()
+                .filter(move |&&j| j > i)
+                .map(move |&j| (i, j))
+        })
+        .min_by(|p, q| {
+            let d = |(i, j): (usize, usize)| centre_distance(&objects[i], &objects[j]);
+            d(*p).total_cmp(&d(*q))
+        })
+    else {
+        return geometric(objects, fixed, gap, bounds);
+    };
+    let (oa, ob) = (objects[a], objects[b]);
+    let length = centre_distance(&oa, &ob).max(1e-9);
+    let dir = ((ob.x - oa.x) / length, (ob.y - oa.y) / length);
+    let reach = (bounds.2 - bounds.0).hypot(bounds.3 - bounds.1);
+    let mut out = objects.to_vec();
+    let mut placed = anchors.clone();
+    for k in (0..objects.len()).filter(|&k| !fixed[k]) {
+        let mut best: Option<(f64, Footprint)> = None;
+        // Every pixel of the line across the table, from the first anchor outwards.
+        for step in 0..=(2.0 * reach) as usize {
+            let t = step as f64 - reach;
+            let (x, y) = (oa.x + dir.0 * t, oa.y + dir.1 * t);
+            let Some(nearest) = anchors.iter().map(|&i| objects[i]).min_by(|p, q| {
+                let d = |f: &Footprint| (f.x - x).hypot(f.y - y);
+                d(p).total_cmp(&d(q))
+            }) else {
+                continue;
+            };
+            let cand = Footprint {
+                x,
+                y,
+                angle: nearest.angle,
+                ..objects[k]
+            };
+            let (ex, ey) = cand.extent();
+            let inside = x - ex >= bounds.0
+                && x + ex <= bounds.2
+                && y - ey >= bounds.1
+                && y + ey <= bounds.3;
+            let free = placed
+                .iter()
+                .all(|&p| penetration(&out[p], &cand, gap).is_none());
+            let d = centre_distance(&cand, &nearest);
+            if inside && free && best.is_none_or(|(b, _)| d < b) {
+                best = Some((d, cand));
+            }
+        }
+        let Some((_, f)) = best else {
+            let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
+            return Err(LayoutError::DoesNotFit {
+                need_w: w,
+                need_h: h,
+                have_w: w,
+                have_h: h,
+            });
+        };
+        out[k] = f;
+        placed.push(k);
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -503,6 +582,35 @@ mod tests {
             assert_eq!(any_overlap(&out, 4.0 - 1e-9), None);
             assert_eq!((out[2].half_length, out[2].half_width), (30.0, 10.0));
         }
+    }
+
+    /// A knife and a spoon side by side to the right of a plate, the fork missing: it goes
+    /// on the knife-spoon line, touching neither, upright as they are.
+    #[test]
+    fn geometric_completion_continues_the_row_of_the_nearest_pair() {
+        let upright = FRAC_PI_2;
+        let objects = vec![
+            fp(300.0, 300.0, 0.0, 90.0, 90.0),
+            fp(420.0, 300.0, upright, 80.0, 8.0),
+            fp(450.0, 300.0, upright, 70.0, 12.0),
+            fp(100.0, 600.0, 0.4, 75.0, 10.0),
+        ];
+        let fixed = [true, true, true, false];
+        let out = geometric_completion(&objects, &fixed, 4.0, (0.0, 0.0, 700.0, 700.0)).unwrap();
+        assert_eq!(&out[..3], &objects[..3]);
+        let fork = out[3];
+        assert!((fork.y - 300.0).abs() < 1e-9, "on the line: {fork:?}");
+        assert_eq!(fork.angle, upright, "as the nearest fixed object");
+        assert_eq!(any_overlap(&out, 4.0 - 1e-9), None);
+        // As close as it can be: beyond the spoon, touching nothing, within a pixel.
+        let closest = 450.0 + 12.0 + 4.0 + 10.0;
+        assert!((fork.x - closest).abs() <= 1.0, "{fork:?}");
+        // One fixed object only: the plain line-up.
+        let one = [true, false, false, false];
+        assert_eq!(
+            geometric_completion(&objects, &one, 4.0, (0.0, 0.0, 700.0, 700.0)),
+            geometric(&objects, &one, 4.0, (0.0, 0.0, 700.0, 700.0))
+        );
     }
 
     #[test]

@@ -42,6 +42,7 @@ impl Operator for SegmentNode {
 struct DescribeNode {
     describer: Arc<dyn Describer>,
     stationary: Vec<String>,
+    keep: Vec<String>,
 }
 
 impl Operator for DescribeNode {
@@ -60,7 +61,7 @@ impl Operator for DescribeNode {
             seen.push(Seen {
                 mask: m.clone(),
                 movable: !self.stationary.contains(&desc.noun),
-                placed: false,
+                placed: self.keep.contains(&desc.noun),
                 noun: desc.noun,
                 embedding: desc.embedding,
             });
@@ -208,6 +209,12 @@ fn describe_spec() -> OperatorSpec {
                 "nouns of objects the robot must not move, comma-separated",
             ),
             param(
+                "keep",
+                Text,
+                Some(""),
+                "nouns of movable objects to leave where they are this run (a partial arrangement to complete, paper IV-C), comma-separated: kept in the generated image, and obstacles for the rest",
+            ),
+            param(
                 "backend",
                 Text,
                 Some("classical"),
@@ -261,6 +268,7 @@ fn describe_spec() -> OperatorSpec {
             Ok(Box::new(DescribeNode {
                 describer,
                 stationary: list(p.text("stationary")?),
+                keep: list(p.text("keep")?),
             }))
         },
     }

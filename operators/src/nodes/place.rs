@@ -90,14 +90,16 @@ impl Operator for LayoutNode {
             .map(|k| match self.variant {
                 Variant::Ar => Some(k) != next,
                 // Without filtering an object without a twin moves too, to a random place.
-                Variant::Nf => !d.objects[k].movable,
-                _ => !d.objects[k].movable || !matched[k],
+                Variant::Nf => d.objects[k].kept(),
+                _ => d.objects[k].kept() || !matched[k],
             })
             .collect();
+        // What stays keeps its footprint, even where its twin in the image is a pixel off.
         let goals: Vec<Footprint> = initial
             .iter()
             .zip(&t.transforms)
-            .map(|(f, t)| match t {
+            .zip(&fixed)
+            .map(|((f, t), &fixed)| match t.filter(|_| !fixed) {
                 Some(t) => Footprint {
                     x: t.goal_x,
                     y: t.goal_y,
@@ -116,12 +118,13 @@ impl Operator for LayoutNode {
         // so they take no part in collisions; unmatched objects stay and are obstacles.
         let keep = not_supports(&d);
         let unmatched: Vec<bool> = (0..n).map(|k| !fixed[k] && !matched[k]).collect();
+        let kept: Vec<bool> = d.objects.iter().map(|o| o.placed).collect();
         let goal_k = self
             .goals(
                 ctx,
                 [&initial, &goals].map(|v| pick(v, &keep)),
                 &pick(&scales, &keep),
-                [&fixed, &unmatched].map(|v| pick(v, &keep)),
+                [&fixed, &unmatched, &kept].map(|v| pick(v, &keep)),
                 table_bounds(&d),
             )
             .map_err(failed)?;
@@ -149,7 +152,7 @@ impl LayoutNode {
         ctx: &mut Context<'_>,
         [initial, goals]: [Vec<Footprint>; 2],
         scales: &[f64],
-        [fixed, unmatched]: [Vec<bool>; 2],
+        [fixed, unmatched, kept]: [Vec<bool>; 3],
         bounds: layout::Bounds,
     ) -> Result<Vec<Footprint>, layout::LayoutError> {
         let gap = self.gap;
@@ -169,6 +172,11 @@ impl LayoutNode {
             }
             Variant::RandNoColl => {
                 layout::random_no_collision(&initial, &fixed, gap, bounds, ctx.rng())
+            }
+            // With objects kept where they are, the paper's baseline for completing a
+            // partial arrangement (IV-C).
+            Variant::Geometric if kept.contains(&true) => {
+                layout::geometric_completion(&initial, &kept, gap, bounds)
             }
             Variant::Geometric => layout::geometric(&initial, &fixed, gap, bounds),
         }
