@@ -41,27 +41,17 @@ fn decoded<P: dallebot::shm::Payload>(rec: &Recording, stream: &str) -> Vec<P> {
 #[test]
 fn no_filtering_takes_the_first_image() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = run("nf", dir.path());
-    let selected: Vec<Selected> = decoded(&rec, "select/selected");
-    assert_eq!(selected.len(), 1);
-    let s = &selected[0];
-    assert_eq!(
-        (s.attempt, s.chosen),
-        (0, 0),
-        "the first image of the first batch"
-    );
-    assert!(
-        s.verdicts.iter().all(|v| v.rejected.is_none()),
-        "nothing filtered"
-    );
-    assert!(decoded::<dallebot_operators::messages::Resample>(&rec, "select/resample").is_empty());
-    let layout: Vec<Layout> = decoded(&rec, "layout/layout");
-    assert_eq!(layout[0].mode, "nf");
-    let report = std::fs::read_to_string(dir.path().join("nf/report.html")).unwrap();
-    assert!(
-        report.contains("Candidates (batch 0)"),
-        "the report shows the goal image"
-    );
+    let nf = run("nf", dir.path());
+    let full = run("dall-e-bot", dir.path());
+    let [nf, full] = [&nf, &full].map(|rec| decoded::<Selected>(rec, "select/selected"));
+    assert_eq!((nf.len(), full.len()), (1, 1));
+    let (nf, full) = (&nf[0], &full[0]);
+    // The same batch of images (everything before selection is the same run) ...
+    assert_eq!(nf.candidates.images, full.candidates.images);
+    // ... of which the full filter rejects one that no filtering keeps.
+    assert!(full.verdicts.iter().any(|v| v.rejected.is_some()), "{:?}", full.verdicts);
+    assert!(nf.verdicts.iter().all(|v| v.rejected.is_none()), "nothing filtered");
+    assert_eq!((nf.attempt, nf.chosen), (0, 0), "the first image of the first batch");
 }
 
 #[test]

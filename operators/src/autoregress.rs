@@ -27,7 +27,12 @@ pub fn mark_placed(objects: &mut [Seen], placed: &[Placement], radius: f64) {
                 .min_by(|a, b| a.0.total_cmp(&b.0))
                 .map(|(_, k)| k)
         };
-        if let Some(k) = nearest(true).or_else(|| nearest(false)) {
+        // Another noun only when none of the placement's noun is seen (it was described
+        // otherwise in this view).
+        let seen_noun = objects
+            .iter()
+            .any(|o| !o.placed && o.movable && o.noun == p.noun);
+        if let Some(k) = nearest(true).or_else(|| (!seen_noun).then(|| nearest(false)).flatten()) {
             objects[k].placed = true;
         }
     }
@@ -52,9 +57,11 @@ pub struct Slip {
     pub angle: f64,
 }
 
-/// One object the arm moved: the scene object nearest the real object's centroid, from
-/// where it was picked to where it ended (suction points in the base frame).
+/// One object the arm moved: the movable scene object nearest the real object's centroid
+/// (one of its noun if any), from where it was picked to where it ended (suction points in
+/// the base frame).
 pub struct Moved {
+    pub noun: String,
     pub centroid: (f64, f64),
     pub pick: Pose3,
     pub ended: [f64; 4],
@@ -74,13 +81,18 @@ pub fn moved_scene(
     let mut out = scene.clone();
     let table_to_base = camera_to_base * scene.camera.camera_to_table.inverse();
     for m in moves {
-        let Some(j) = (0..truth.len()).min_by(|&a, &b| {
-            let d = |k: usize| {
-                let (u, v) = truth[k].centroid;
-                (u - m.centroid.0).hypot(v - m.centroid.1)
-            };
-            d(a).total_cmp(&d(b))
-        }) else {
+        let nearest = |same_noun: bool| {
+            (0..truth.len())
+                .filter(|&k| truth[k].movable && (!same_noun || truth[k].noun == m.noun))
+                .min_by(|&a, &b| {
+                    let d = |k: usize| {
+                        let (u, v) = truth[k].centroid;
+                        (u - m.centroid.0).hypot(v - m.centroid.1)
+                    };
+                    d(a).total_cmp(&d(b))
+                })
+        };
+        let Some(j) = nearest(true).or_else(|| nearest(false)) else {
             continue;
         };
         let pose = &mut out.objects[j].pose;
@@ -175,6 +187,7 @@ mod tests {
         };
         let ended = [pick.x + 0.1, pick.y, 0.0, 0.3 + std::f64::consts::FRAC_PI_2];
         let moves = [Moved {
+            noun: view.truth[j].noun.clone(),
             centroid: view.truth[j].centroid,
             pick,
             ended,
@@ -186,12 +199,23 @@ mod tests {
         };
         let after = moved_scene(&scene, &view.truth, &camera_to_base, &moves, none, &mut rng);
         let q = after.objects[j].pose;
-        let now = table_to_base * Point3::new(q.x, q.y, 0.0);
-        // The origin was 2 cm behind the cup along x; a quarter turn puts it 2 cm along -y.
-        assert!((now.x - (pick.x + 0.1)).abs() < 1e-9, "{now}");
-        assert!((now.y - (pick.y - 0.02)).abs() < 1e-9, "{now}");
         let turned = dallebot_types::wrap_angle(q.theta - p.theta);
         assert!((turned - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        // Checked in the image the camera sees, not through the frames used above: the
+        // origin was 2 cm behind the cup along the base's x; a quarter turn puts it 2 cm
+        // along the base's -y.
+        let expected = Point3::new(pick.x + 0.1, pick.y - 0.02, 0.0);
+        let in_camera = camera_to_base.inverse_transform_point(&expected);
+        let k = &scene.camera.intrinsics;
+        let (u, v) = (
+            k.fx * in_camera.x / in_camera.z + k.cx,
+            k.fy * in_camera.y / in_camera.z + k.cy,
+        );
+        let drawn = dallebot_scene::render(&after).truth[j].pixel;
+        assert!(
+            (drawn.u - u).hypot(drawn.v - v) < 1e-6,
+            "{drawn:?} vs ({u}, {v})"
+        );
         for k in 1..scene.objects.len() {
             assert_eq!(
                 after.objects[k], scene.objects[k],

@@ -398,8 +398,12 @@ fn arrange(
     let tilt: f64 = rng.random_range(-0.08..0.08);
     let mut spots = d.spots;
     tilt_all(&mut spots, tilt, &in_basket);
-    keep_on_table(&mut spots, (u0, v0, u1, v1), d.gap * 0.5, size, &in_basket);
-    clear_of_kept(&mut spots, req.stationary, d.gap * 0.5, size, &in_basket);
+    // Moving back onto the table may move onto a kept object, and off it off the table:
+    // a few rounds of both settle it (selection refuses what still overlaps).
+    for _ in 0..3 {
+        keep_on_table(&mut spots, (u0, v0, u1, v1), d.gap * 0.5, size, &in_basket);
+        clear_of_kept(&mut spots, req.stationary, d.gap * 0.5, size, &in_basket);
+    }
     (d.name.join(" + "), spots)
 }
 
@@ -563,8 +567,6 @@ fn tilt_all(spots: &mut [Spot], tilt: f64, in_basket: &dyn Fn(&Spot) -> bool) {
     }
 }
 
-/// Keeps it on the table: shifts everything but the fruit in the basket into the editable
-/// box less `margin` (centred where it is too big, and then it may well fail selection).
 /// Moves drawn objects off the ones kept where they are (a plate an earlier step placed,
 /// a tablet), as an inpainting model paints around what it keeps; a basket is the fruit's
 /// support, not an obstacle.
@@ -606,6 +608,8 @@ fn clear_of_kept(
     }
 }
 
+/// Keeps it on the table: shifts everything but the fruit in the basket into the editable
+/// box less `margin` (centred where it is too big, and then it may well fail selection).
 fn keep_on_table(
     spots: &mut [Spot],
     (u0, v0, u1, v1): (f64, f64, f64, f64),

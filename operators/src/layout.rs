@@ -83,6 +83,7 @@ pub fn penetration(a: &Footprint, b: &Footprint, gap: f64) -> Option<(f64, (f64,
 }
 
 /// Whether any two footprints overlap (closer than `gap`).
+#[cfg(test)]
 pub fn any_overlap(f: &[Footprint], gap: f64) -> Option<(usize, usize)> {
     for i in 0..f.len() {
         for j in i + 1..f.len() {

@@ -24,12 +24,48 @@ pub struct CameraInfo {
     /// Where the images came from (a seed, a file name).
     pub source: String,
     pub truth: Vec<Truth>,
-    /// The synthetic scene itself, so that the simulated world can be drawn again after
-    /// the arm moved its objects; none for a real camera.
-    pub scene: Option<dallebot_scene::Scene>,
+    /// The synthetic scene, so that the simulated world can be drawn again after the arm
+    /// moved its objects; none for a real camera.
+    pub world: Option<World>,
     /// Where the arm put objects in earlier steps of an auto-regressive run (the goal
     /// pixels it was given); empty on a first view.
     pub placed: Vec<Placement>,
+}
+
+/// A synthetic scene as its recipe (seed and kind) and where its objects lie now: small
+/// enough to travel with every view.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct World {
+    pub seed: u64,
+    pub kind: Option<dallebot_scene::synth::Kind>,
+    /// Each object's pose in the table frame, in the scene's order.
+    pub poses: Vec<dallebot_types::Pose2>,
+}
+
+impl World {
+    /// The world of a scene as the synthesiser makes it.
+    pub fn new(seed: u64, kind: Option<dallebot_scene::synth::Kind>) -> World {
+        let mut w = World {
+            seed,
+            kind,
+            poses: Vec::new(),
+        };
+        w.poses = w.scene().objects.iter().map(|o| o.pose).collect();
+        w
+    }
+
+    /// The scene with its objects where they lie now.
+    pub fn scene(&self) -> dallebot_scene::Scene {
+        let options = dallebot_scene::synth::Options {
+            kind: self.kind,
+            ..Default::default()
+        };
+        let mut scene = dallebot_scene::synth::random_scene(self.seed, &options);
+        for (o, p) in scene.objects.iter_mut().zip(&self.poses) {
+            o.pose = *p;
+        }
+        scene
+    }
 }
 
 /// An object the arm has placed: its noun and where it was put down, pixels.
@@ -152,7 +188,9 @@ pub struct Layout {
     pub initial: Vec<Footprint>,
     pub goal: Vec<Footprint>,
     pub fixed: Vec<bool>,
-    /// The auto-regressive variant's objects left for later steps (none for the others).
+    /// The auto-regressive variant's object of this step, and those left for later steps
+    /// (none for the other methods).
+    pub placing: Option<usize>,
     pub remaining: Vec<usize>,
 }
 

@@ -2,7 +2,6 @@
 //! zero-shot baselines. One name, `layout.mode`, chooses the method; the nodes whose work
 //! differs between methods (selection, layout, the arm's closed loop) take it from there.
 
-use std::fmt;
 use std::str::FromStr;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,17 +40,6 @@ impl Variant {
         }
     }
 
-    /// The name the paper's tables use.
-    pub fn paper_name(self) -> &'static str {
-        match self {
-            Variant::DallEBot => "DALL-E-Bot",
-            Variant::Nf => "DALL-E-Bot-NF",
-            Variant::Ar => "DALL-E-Bot-AR",
-            Variant::RandNoColl => "Rand-No-Coll",
-            Variant::Geometric => "Geometric",
-        }
-    }
-
     /// Which of selection's checks reject a candidate.
     pub fn filtering(self) -> Filtering {
         match self {
@@ -76,12 +64,6 @@ impl FromStr for Variant {
             .into_iter()
             .find(|v| v.name() == s)
             .ok_or_else(|| format!("unknown mode `{s}`: use {}", Self::names()))
-    }
-}
-
-impl fmt::Display for Variant {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
     }
 }
 

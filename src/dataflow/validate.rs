@@ -49,7 +49,7 @@ pub(super) fn validate(
         if n.source.is_none() {
             v.connected(n, id, spec, &inputs);
         }
-        let params = v.params(n, id, spec);
+        let params = v.params(i, n, id, spec);
         nodes.push(Node {
             id: id.to_owned(),
             spec: spec.clone(),
@@ -281,44 +281,34 @@ impl<'a> Validator<'a> {
     }
 
     /// Parameters: descriptor values, then overrides, then defaults.
-    fn params(&mut self, n: &NodeSpec, id: &str, spec: &OperatorSpec) -> Params {
-        let mut texts: BTreeMap<&str, (String, Location)> = BTreeMap::new();
-        for (name, value) in &n.params {
-            let Some(_) = spec.param(&name.value) else {
-                self.push(unknown_param(spec, id, &name.value, self.at(name)));
-                continue;
-            };
-            texts.insert(
-                spec.param(&name.value).expect("checked").name,
-                (value.value.clone(), self.at(value)),
-            );
+    fn params(&mut self, i: usize, n: &NodeSpec, id: &str, spec: &OperatorSpec) -> Params {
+        for (name, _) in n
+            .params
+            .iter()
+            .filter(|(k, _)| spec.param(&k.value).is_none())
+        {
+            self.push(unknown_param(spec, id, &name.value, self.at(name)));
         }
         for o in self.overrides.iter().filter(|o| o.node == id) {
-            let at = Location::Argument(format!("--set {o}"));
-            match spec.param(&o.param) {
-                None => self.push(unknown_param(spec, id, &o.param, at)),
-                Some(p) => {
-                    texts.insert(p.name, (o.value.clone(), at));
-                }
+            if spec.param(&o.param).is_none() {
+                let at = Location::Argument(format!("--set {o}"));
+                self.push(unknown_param(spec, id, &o.param, at));
             }
         }
         let mut params = BTreeMap::new();
         for p in &spec.params {
-            let (text, at) = match (texts.remove(p.name), &p.default) {
-                (Some((text, at)), _) => match reference(&text) {
-                    None => (text, at),
-                    Some(r) => match self.resolve(r) {
-                        Ok(text) => (text, at),
-                        Err(why) => {
-                            self.push(
-                                Diagnostic::new(at, why)
-                                    .node(id)
-                                    .field(format!("params.{}", p.name))
-                                    .help("a value `${node.param}` takes another node's parameter (after `--set`): name a node of the descriptor and one of its parameters that has a value of its own"),
-                            );
-                            continue;
-                        }
-                    },
+            let (text, at) = match (self.given(i, spec, p.name), &p.default) {
+                (Some((text, at)), _) => match self.dereference(text) {
+                    Ok(text) => (text, at),
+                    Err(why) => {
+                        self.push(
+                            Diagnostic::new(at, why)
+                                .node(id)
+                                .field(format!("params.{}", p.name))
+                                .help("a value `${node.param}` takes another node's parameter (after `--set`): name a node of the descriptor and one of its parameters that has a value of its own"),
+                        );
+                        continue;
+                    }
                 },
                 (None, Some(default)) => {
                     (default.to_string(), Location::Path(self.file.to_owned()))
@@ -364,38 +354,50 @@ impl<'a> Validator<'a> {
         Params(params)
     }
 
-    /// The value of the parameter a `${node.param}` names: the descriptor's, overridden by
-    /// `--set`, or the operator's default. It must be a value, not another reference.
-    fn resolve(&self, (node, param): (&str, &str)) -> Result<String, String> {
+    /// A parameter's text as given to node `i`: its last `--set`, else the descriptor's.
+    fn given(&self, i: usize, spec: &OperatorSpec, name: &str) -> Option<(String, Location)> {
+        let node = &self.d.nodes[i];
+        let is = |given: &str| spec.param(given).is_some_and(|p| p.name == name);
+        if let Some(o) = self
+            .overrides
+            .iter()
+            .rev()
+            .find(|o| o.node == node.id.value && is(&o.param))
+        {
+            return Some((o.value.clone(), Location::Argument(format!("--set {o}"))));
+        }
+        node.params
+            .iter()
+            .find(|(k, _)| is(&k.value))
+            .map(|(_, v)| (v.value.clone(), self.at(v)))
+    }
+
+    /// `text`, or for a `${node.param}` the value of the parameter it names (as given, or
+    /// the operator's default), which must be a value, not another reference.
+    fn dereference(&self, text: String) -> Result<String, String> {
+        let Some((node, param)) = reference(&text) else {
+            return Ok(text);
+        };
         let Some(&i) = self.ids.get(node) else {
             return Err(format!("`${{{node}.{param}}}`: no node `{node}`"));
         };
-        let Some(p) = self.specs[i].and_then(|spec| spec.param(param)) else {
+        let Some((spec, p)) = self.specs[i].and_then(|spec| Some((spec, spec.param(param)?)))
+        else {
             return Err(format!(
                 "`${{{node}.{param}}}`: node `{node}` has no parameter `{param}`"
             ));
         };
-        let from_descriptor = self.d.nodes[i]
-            .params
-            .iter()
-            .find(|(k, _)| k.value == p.name)
-            .map(|(_, v)| v.value.clone());
-        let from_overrides = self
-            .overrides
-            .iter()
-            .rev()
-            .find(|o| o.node == node && o.param == p.name)
-            .map(|o| o.value.clone());
-        let text = from_overrides
-            .or(from_descriptor)
+        let value = self
+            .given(i, spec, p.name)
+            .map(|(text, _)| text)
             .or_else(|| p.default.as_ref().map(|d| d.to_string()))
             .ok_or_else(|| format!("`${{{node}.{param}}}` has no value"))?;
-        if reference(&text).is_some() {
+        if reference(&value).is_some() {
             return Err(format!(
-                "`${{{node}.{param}}}` is itself a reference (`{text}`): refer to the parameter it names"
+                "`${{{node}.{param}}}` is itself a reference (`{value}`): refer to the parameter it names"
             ));
         }
-        Ok(text)
+        Ok(value)
     }
 
     /// Every `--set` names a node of the descriptor.

@@ -3,7 +3,9 @@
 
 use super::{failed, param, param_err, param_from};
 use crate::autoregress::{Moved, Slip, moved_scene};
-use crate::messages::{CameraInfo, Executed, Layout, Placement, Planned, View, depth_png, png};
+use crate::messages::{
+    CameraInfo, Executed, Layout, Placement, Planned, View, World, depth_png, png,
+};
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
 use dallebot_bridge::sim::SimPanda;
@@ -45,12 +47,18 @@ impl Operator for ArmNode {
         };
         ctx.send("executed", &executed)?;
         // The auto-regressive loop: the table as the step left it is the next step's view.
-        if !layout.remaining.is_empty() && completed {
-            let info: CameraInfo = ctx.require("info")?;
-            let view = self.next_view(ctx, &plan, &info, &executed)?;
-            ctx.send("view", &view)?;
+        if layout.remaining.is_empty() {
+            return Ok(());
         }
-        Ok(())
+        if !completed {
+            return Err(failed(format!(
+                "the auto-regressive run stops: its step was not completed, and {} object(s) are not placed; the report shows the step",
+                layout.remaining.len()
+            )));
+        }
+        let info: CameraInfo = ctx.require("info")?;
+        let view = self.next_view(ctx, &plan, &layout, &info, &executed)?;
+        ctx.send("view", &view)
     }
 }
 
@@ -61,36 +69,42 @@ impl ArmNode {
         &self,
         ctx: &mut Context<'_>,
         plan: &Plan,
+        layout: &Layout,
         info: &CameraInfo,
         executed: &Executed,
     ) -> Result<View, OperatorError> {
-        let Some(scene) = &info.scene else {
+        let Some(world) = &info.world else {
             return Err(failed(
                 "the auto-regressive variant needs the table's next view after each step, which the simulated arm draws only for a synthetic scene; with image files use another `layout.mode`",
             ));
         };
-        let mut moves = Vec::new();
+        let moves: Vec<Moved> = executed
+            .objects
+            .iter()
+            .filter_map(|o| {
+                let step = plan.steps.iter().find(|s| s.object == o.id)?;
+                let object = plan.objects.iter().find(|p| p.id == o.id)?;
+                Some(Moved {
+                    noun: object.label.clone(),
+                    centroid: (object.initial_px.x, object.initial_px.y),
+                    pick: step.pick,
+                    ended: o.pose,
+                })
+            })
+            .collect();
+        // The object of this step is placed, moved or not (its goal may be where it lay).
         let mut placed = info.placed.clone();
-        for o in &executed.objects {
-            let (Some(step), Some(object)) = (
-                plan.steps.iter().find(|s| s.object == o.id),
-                plan.objects.iter().find(|p| p.id == o.id),
-            ) else {
-                continue;
-            };
-            moves.push(Moved {
-                centroid: (object.initial_px.x, object.initial_px.y),
-                pick: step.pick,
-                ended: o.pose,
-            });
-            placed.push(Placement {
-                noun: object.label.clone(),
-                x: object.goal_px.x,
-                y: object.goal_px.y,
-            });
-        }
+        let object = layout
+            .placing
+            .and_then(|k| plan.objects.iter().find(|p| p.id == k))
+            .ok_or_else(|| failed("an auto-regressive step without an object to place"))?;
+        placed.push(Placement {
+            noun: object.label.clone(),
+            x: object.goal_px.x,
+            y: object.goal_px.y,
+        });
         let scene = moved_scene(
-            scene,
+            &world.scene(),
             &info.truth,
             &info.camera_to_base,
             &moves,
@@ -103,7 +117,10 @@ impl ArmNode {
             depth: depth_png(&drawn.depth),
             info: CameraInfo {
                 truth: drawn.truth,
-                scene: Some(scene),
+                world: Some(World {
+                    poses: scene.objects.iter().map(|o| o.pose).collect(),
+                    ..world.clone()
+                }),
                 placed,
                 ..info.clone()
             },

@@ -2,12 +2,12 @@
 
 use super::{failed, param, param_err};
 use crate::image_file;
-use crate::messages::{CameraInfo, View, depth_frame, depth_from_png, from_png, rgb_frame};
+use crate::messages::{CameraInfo, View, World, depth_frame, depth_from_png, from_png, rgb_frame};
 use crate::project;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, Params, PortSpec, Registry,
 };
-use dallebot_scene::synth::{self, Options};
+use dallebot_scene::synth;
 use dallebot_shm::frame::Frame;
 use dallebot_types::Camera;
 use std::path::Path;
@@ -78,13 +78,8 @@ impl Operator for CameraNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let (rgb, depth, info) = match &self.0 {
             CameraSource::Synthetic { seed, kind } => {
-                let scene = synth::random_scene(
-                    *seed,
-                    &Options {
-                        kind: *kind,
-                        ..Options::default()
-                    },
-                );
+                let world = World::new(*seed, *kind);
+                let scene = world.scene();
                 let view = dallebot_scene::render(&scene);
                 let info = CameraInfo {
                     intrinsics: scene.camera.intrinsics,
@@ -93,7 +88,7 @@ impl Operator for CameraNode {
                     metres_per_pixel: scene.camera.metres_per_pixel(),
                     source: format!("synthetic scene, seed {seed}"),
                     truth: view.truth.clone(),
-                    scene: Some(scene),
+                    world: Some(world),
                     placed: Vec::new(),
                 };
                 (view.rgb, view.depth, info)
@@ -135,7 +130,7 @@ impl Operator for CameraNode {
                     metres_per_pixel: cam.metres_per_pixel(),
                     source: rgb.clone(),
                     truth: Vec::new(),
-                    scene: None,
+                    world: None,
                     placed: Vec::new(),
                 };
                 (img, d, info)

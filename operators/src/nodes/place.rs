@@ -139,6 +139,7 @@ impl Operator for LayoutNode {
                 initial,
                 goal,
                 fixed,
+                placing: next,
                 remaining,
             },
         )
@@ -162,15 +163,12 @@ impl LayoutNode {
                 layout::no_filtering(&goals, scales, &fixed, &unmatched, gap, bounds, ctx.rng())
             }
             // No size-mismatch correction, collisions still pushed apart; an object the
-            // image had no twin for goes to a random free place.
-            Variant::Ar if unmatched.contains(&true) => {
-                layout::random_no_collision(&initial, &fixed, gap, bounds, ctx.rng())
-            }
-            Variant::Ar => {
+            // image had no twin for goes to a random free place, as Rand-No-Coll puts all.
+            Variant::Ar if !unmatched.contains(&true) => {
                 let ones = vec![1.0; goals.len()];
                 layout::correct_size_mismatch(&goals, &ones, &fixed, gap, bounds)
             }
-            Variant::RandNoColl => {
+            Variant::Ar | Variant::RandNoColl => {
                 layout::random_no_collision(&initial, &fixed, gap, bounds, ctx.rng())
             }
             // With objects kept where they are, the paper's baseline for completing a
