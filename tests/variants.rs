@@ -49,9 +49,20 @@ fn no_filtering_takes_the_first_image() {
     // The same batch of images (everything before selection is the same run) ...
     assert_eq!(nf.candidates.images, full.candidates.images);
     // ... of which the full filter rejects one that no filtering keeps.
-    assert!(full.verdicts.iter().any(|v| v.rejected.is_some()), "{:?}", full.verdicts);
-    assert!(nf.verdicts.iter().all(|v| v.rejected.is_none()), "nothing filtered");
-    assert_eq!((nf.attempt, nf.chosen), (0, 0), "the first image of the first batch");
+    assert!(
+        full.verdicts.iter().any(|v| v.rejected.is_some()),
+        "{:?}",
+        full.verdicts
+    );
+    assert!(
+        nf.verdicts.iter().all(|v| v.rejected.is_none()),
+        "nothing filtered"
+    );
+    assert_eq!(
+        (nf.attempt, nf.chosen),
+        (0, 0),
+        "the first image of the first batch"
+    );
 }
 
 #[test]

@@ -120,6 +120,19 @@ pub enum LayoutError {
     },
 }
 
+impl LayoutError {
+    /// No room left anywhere on the table (`bounds`) for what must go there.
+    fn table_full(bounds: Bounds) -> LayoutError {
+        let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
+        LayoutError::DoesNotFit {
+            need_w: w,
+            need_h: h,
+            have_w: w,
+            have_h: h,
+        }
+    }
+}
+
 /// Pushes overlapping footprints apart; `fixed[i]` ones never move. Always ends without
 /// overlaps (given at least one movable object of each overlapping pair).
 pub fn separate(f: &mut [Footprint], fixed: &[bool], gap: f64) {
@@ -222,13 +235,7 @@ pub fn correct_size_mismatch(
             return Ok(out);
         }
     }
-    let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
-    Err(LayoutError::DoesNotFit {
-        need_w: w,
-        need_h: h,
-        have_w: w,
-        have_h: h,
-    })
+    Err(LayoutError::table_full(bounds))
 }
 
 /// DALL-E-Bot-NF: the matched objects as [`correct_size_mismatch`] lays them out, then the
@@ -295,13 +302,7 @@ pub fn random_no_collision(
             }
         }
         if !done {
-            let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
-            return Err(LayoutError::DoesNotFit {
-                need_w: w,
-                need_h: h,
-                have_w: w,
-                have_h: h,
-            });
+            return Err(LayoutError::table_full(bounds));
         }
     }
     Ok(result)
@@ -443,13 +444,7 @@ pub fn geometric_completion(
             }
         }
         let Some((_, f)) = best else {
-            let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
-            return Err(LayoutError::DoesNotFit {
-                need_w: w,
-                need_h: h,
-                have_w: w,
-                have_h: h,
-            });
+            return Err(LayoutError::table_full(bounds));
         };
         out[k] = f;
         placed.push(k);

@@ -190,8 +190,68 @@ fn segment_spec() -> OperatorSpec {
     }
 }
 
-fn describe_spec() -> OperatorSpec {
+fn describe_params() -> Vec<dallebot_node::ParamSpec> {
     use ParamKind::*;
+    vec![
+        param(
+            "stationary",
+            Text,
+            Some("basket"),
+            "nouns of objects the robot must not move, comma-separated",
+        ),
+        param(
+            "keep",
+            Text,
+            Some(""),
+            "nouns of movable objects to leave where they are this run (a partial arrangement to complete, paper IV-C), comma-separated: kept in the generated image, and obstacles for the rest",
+        ),
+        param(
+            "backend",
+            Text,
+            Some("classical"),
+            "`classical` (prototypes of the synthesiser's classes), `onnx` (MobileNetV2 embedding, plain nouns; needs ONNX Runtime) or `service` (a vision-language model's captions, nouns by the tagger)",
+        ),
+        param(
+            "models",
+            Text,
+            Some(""),
+            "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)",
+        ),
+        param(
+            "encoder",
+            Text,
+            Some(""),
+            "`onnx`: an image encoder of the manifest (a CLIP image tower) whose embedding replaces MobileNetV2's (its contract: README)",
+        ),
+        param(
+            "url",
+            Text,
+            Some(""),
+            "`service`: the OpenAI-compatible base URL of a vision-language model (e.g. http://localhost:11434/v1 for Ollama); OPENAI_API_KEY is sent when set",
+        ),
+        param(
+            "model",
+            Text,
+            Some(""),
+            "`service`: the model that captions",
+        ),
+        param(
+            "embedder",
+            Text,
+            Some("classical"),
+            "`service`: the describer whose embeddings go with the captions' nouns (`classical` or `onnx`)",
+        ),
+        param(
+            "timeout",
+            Float,
+            Some("60"),
+            "`service`: seconds a caption may take",
+        )
+        .within(1.0, 3600.0),
+    ]
+}
+
+fn describe_spec() -> OperatorSpec {
     OperatorSpec {
         name: "describe",
         summary: "a noun, caption and visual embedding per object (`classical`, `onnx` or `service`: captions from a vision-language model)",
@@ -201,63 +261,7 @@ fn describe_spec() -> OperatorSpec {
             PortSpec::of::<CameraInfo>("info"),
         ],
         outputs: vec![PortSpec::of::<Described>("described")],
-        params: vec![
-            param(
-                "stationary",
-                Text,
-                Some("basket"),
-                "nouns of objects the robot must not move, comma-separated",
-            ),
-            param(
-                "keep",
-                Text,
-                Some(""),
-                "nouns of movable objects to leave where they are this run (a partial arrangement to complete, paper IV-C), comma-separated: kept in the generated image, and obstacles for the rest",
-            ),
-            param(
-                "backend",
-                Text,
-                Some("classical"),
-                "`classical` (prototypes of the synthesiser's classes), `onnx` (MobileNetV2 embedding, plain nouns; needs ONNX Runtime) or `service` (a vision-language model's captions, nouns by the tagger)",
-            ),
-            param(
-                "models",
-                Text,
-                Some(""),
-                "models folder for `onnx` (empty: DALLEBOT_MODELS or the shipped one)",
-            ),
-            param(
-                "encoder",
-                Text,
-                Some(""),
-                "`onnx`: an image encoder of the manifest (a CLIP image tower) whose embedding replaces MobileNetV2's (its contract: README)",
-            ),
-            param(
-                "url",
-                Text,
-                Some(""),
-                "`service`: the OpenAI-compatible base URL of a vision-language model (e.g. http://localhost:11434/v1 for Ollama); OPENAI_API_KEY is sent when set",
-            ),
-            param(
-                "model",
-                Text,
-                Some(""),
-                "`service`: the model that captions",
-            ),
-            param(
-                "embedder",
-                Text,
-                Some("classical"),
-                "`service`: the describer whose embeddings go with the captions' nouns (`classical` or `onnx`)",
-            ),
-            param(
-                "timeout",
-                Float,
-                Some("60"),
-                "`service`: seconds a caption may take",
-            )
-            .within(1.0, 3600.0),
-        ],
+        params: describe_params(),
         build: |p| {
             let backend = p.text("backend")?;
             let describer = if backend == "service" {
