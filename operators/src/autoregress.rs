@@ -32,7 +32,7 @@ pub fn mark_placed(objects: &mut [Seen], placed: &[Placement], radius: f64) {
         let seen_noun = objects
             .iter()
             .any(|o| !o.placed && o.movable && o.noun == p.noun);
-        if let Some(k) = nearest(true).or_else(|| (!seen_noun).then(|| nearest(false)).flatten()) {
+        if let Some(k) = nearest(seen_noun) {
             objects[k].placed = true;
         }
     }

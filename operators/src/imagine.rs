@@ -588,7 +588,8 @@ fn clear_of_kept(
     let drawn: Vec<usize> = (0..spots.len())
         .filter(|&k| !in_basket(&spots[k]))
         .collect();
-    let mut all = obstacles.clone();
+    let kept = obstacles.len();
+    let mut all = obstacles;
     all.extend(drawn.iter().map(|&k| {
         let (l, w) = size(spots[k].class);
         Footprint {
@@ -600,9 +601,9 @@ fn clear_of_kept(
             half_width: w / 2.0,
         }
     }));
-    let fixed: Vec<bool> = (0..all.len()).map(|k| k < obstacles.len()).collect();
+    let fixed: Vec<bool> = (0..all.len()).map(|k| k < kept).collect();
     crate::layout::separate(&mut all, &fixed, gap);
-    for (f, &k) in all[obstacles.len()..].iter().zip(&drawn) {
+    for (f, &k) in all[kept..].iter().zip(&drawn) {
         spots[k].u = f.x;
         spots[k].v = f.y;
     }

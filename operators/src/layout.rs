@@ -414,16 +414,18 @@ pub fn geometric_completion(
     let mut placed = anchors.clone();
     for k in (0..objects.len()).filter(|&k| !fixed[k]) {
         let mut best: Option<(f64, Footprint)> = None;
-        // Every pixel of the line across the table, from the first anchor outwards.
+        // Every pixel of the line across the table.
         for step in 0..=(2.0 * reach) as usize {
             let t = step as f64 - reach;
             let (x, y) = (oa.x + dir.0 * t, oa.y + dir.1 * t);
-            let Some(nearest) = anchors.iter().map(|&i| objects[i]).min_by(|p, q| {
-                let d = |f: &Footprint| (f.x - x).hypot(f.y - y);
-                d(p).total_cmp(&d(q))
-            }) else {
-                continue;
-            };
+            let nearest = anchors
+                .iter()
+                .map(|&i| objects[i])
+                .min_by(|p, q| {
+                    let d = |f: &Footprint| (f.x - x).hypot(f.y - y);
+                    d(p).total_cmp(&d(q))
+                })
+                .expect("two anchors at least");
             let cand = Footprint {
                 x,
                 y,

@@ -43,15 +43,19 @@ pub struct World {
 }
 
 impl World {
-    /// The world of a scene as the synthesiser makes it.
-    pub fn new(seed: u64, kind: Option<dallebot_scene::synth::Kind>) -> World {
+    /// A scene as the synthesiser makes it, and its world.
+    pub fn new(
+        seed: u64,
+        kind: Option<dallebot_scene::synth::Kind>,
+    ) -> (World, dallebot_scene::Scene) {
         let mut w = World {
             seed,
             kind,
             poses: Vec::new(),
         };
-        w.poses = w.scene().objects.iter().map(|o| o.pose).collect();
-        w
+        let scene = w.scene();
+        w.poses = scene.objects.iter().map(|o| o.pose).collect();
+        (w, scene)
     }
 
     /// The scene with its objects where they lie now.

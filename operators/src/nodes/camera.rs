@@ -78,8 +78,7 @@ impl Operator for CameraNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let (rgb, depth, info) = match &self.0 {
             CameraSource::Synthetic { seed, kind } => {
-                let world = World::new(*seed, *kind);
-                let scene = world.scene();
+                let (world, scene) = World::new(*seed, *kind);
                 let view = dallebot_scene::render(&scene);
                 let info = CameraInfo {
                     intrinsics: scene.camera.intrinsics,

@@ -118,13 +118,13 @@ impl Operator for LayoutNode {
         // so they take no part in collisions; unmatched objects stay and are obstacles.
         let keep = not_supports(&d);
         let unmatched: Vec<bool> = (0..n).map(|k| !fixed[k] && !matched[k]).collect();
-        let kept: Vec<bool> = d.objects.iter().map(|o| o.placed).collect();
+        let placed: Vec<bool> = d.objects.iter().map(|o| o.placed).collect();
         let goal_k = self
             .goals(
                 ctx,
                 [&initial, &goals].map(|v| pick(v, &keep)),
                 &pick(&scales, &keep),
-                [&fixed, &unmatched, &kept].map(|v| pick(v, &keep)),
+                [&fixed, &unmatched, &placed].map(|v| pick(v, &keep)),
                 table_bounds(&d),
             )
             .map_err(failed)?;
@@ -153,7 +153,7 @@ impl LayoutNode {
         ctx: &mut Context<'_>,
         [initial, goals]: [Vec<Footprint>; 2],
         scales: &[f64],
-        [fixed, unmatched, kept]: [Vec<bool>; 3],
+        [fixed, unmatched, placed]: [Vec<bool>; 3],
         bounds: layout::Bounds,
     ) -> Result<Vec<Footprint>, layout::LayoutError> {
         let gap = self.gap;
@@ -173,8 +173,8 @@ impl LayoutNode {
             }
             // With objects kept where they are, the paper's baseline for completing a
             // partial arrangement (IV-C).
-            Variant::Geometric if kept.contains(&true) => {
-                layout::geometric_completion(&initial, &kept, gap, bounds)
+            Variant::Geometric if placed.contains(&true) => {
+                layout::geometric_completion(&initial, &placed, gap, bounds)
             }
             Variant::Geometric => layout::geometric(&initial, &fixed, gap, bounds),
         }
