@@ -14,6 +14,7 @@
 pub mod autoregress;
 pub mod boxmask;
 pub mod caption;
+pub mod complete;
 pub mod describe;
 pub mod detect;
 pub mod distance;

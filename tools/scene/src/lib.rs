@@ -17,6 +17,7 @@ pub mod class;
 pub mod instance;
 pub mod noise;
 pub mod render;
+pub mod setting;
 pub mod synth;
 
 pub use class::Class;

@@ -1,0 +1,465 @@
+//! Completing a partial arrangement (paper IV-C, Table II): the poses a human accepts for the
+//! missing object, and the error of a predicted pose against the closest of them.
+//!
+//! The error is measured as the paper does, by aligning two masks of the same object
+//! instance: the object's mask in the initial image is aligned to its mask at each
+//! acceptable pose (trimmed ICP, near-equal fits told apart photometrically, see [`pose`]),
+//! which says how the object would have to move to get there. Comparing that move with the
+//! predicted one gives the position error on the table (the two centroids projected onto the
+//! table plane, metres) and the orientation error (radians); objects that look the same at
+//! every turn (a plate) have no orientation error.
+
+use crate::image_file::{self, ImageFileError};
+use crate::pose;
+use crate::project::Projector;
+use dallebot_scene::setting::Task;
+use dallebot_types::{Mask, wrap_angle};
+use image::RgbImage;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The file of acceptable poses, `acceptable.json`: which object is missing, which stay, and
+/// for each acceptable pose a photo of the table with the object there and its mask (a
+/// PNG, the photo's size, the object's pixels non-zero). Paths are relative to the file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AcceptableFile {
+    /// The missing object's noun.
+    pub object: String,
+    /// The nouns of the objects kept where they are.
+    #[serde(default)]
+    pub keep: Vec<String>,
+    pub poses: Vec<PoseFiles>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseFiles {
+    pub image: PathBuf,
+    pub mask: PathBuf,
+}
+
+/// The most acceptable poses one file may list (a person gives a handful).
+pub const MAX_POSES: usize = 64;
+/// The largest acceptable-poses file read, bytes.
+const MAX_FILE_BYTES: u64 = 1 << 20;
+
+/// One acceptable pose, as photographed.
+#[derive(Debug)]
+pub struct Acceptable {
+    pub image: RgbImage,
+    pub mask: Mask,
+}
+
+/// Why the acceptable poses cannot be used or compared. Every message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CompleteError {
+    #[error("cannot read `{path}`: {reason}")]
+    Read { path: String, reason: String },
+    #[error("`{path}`: {reason}")]
+    Invalid { path: String, reason: String },
+    #[error(transparent)]
+    Image(#[from] ImageFileError),
+    #[error(
+        "acceptable pose {pose} (`{mask}`) does not show the missing object: aligned to its mask in the initial image, they overlap {fit:.2} (IoU) at {scale:.2} times its size; an acceptable pose must show the same object, photographed by the same camera"
+    )]
+    NotTheObject {
+        pose: usize,
+        mask: String,
+        fit: f64,
+        scale: f64,
+    },
+    #[error("projecting onto the table: {0}")]
+    Project(String),
+}
+
+/// Reads and checks `acceptable.json` and the photos and masks it lists.
+pub fn read(path: &Path) -> Result<(AcceptableFile, Vec<Acceptable>), CompleteError> {
+    let name = path.display().to_string();
+    let invalid = |reason: String| CompleteError::Invalid {
+        path: name.clone(),
+        reason,
+    };
+    let read_err = |reason: String| CompleteError::Read {
+        path: name.clone(),
+        reason,
+    };
+    let size = std::fs::metadata(path)
+        .map_err(|e| read_err(e.to_string()))?
+        .len();
+    if size > MAX_FILE_BYTES {
+        return Err(invalid(format!(
+            "{size} bytes, more than the {MAX_FILE_BYTES} an acceptable-poses file may have"
+        )));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| read_err(e.to_string()))?;
+    let file: AcceptableFile = serde_json::from_str(&text).map_err(|e| {
+        invalid(format!(
+            "{e}; expected {{\"object\": NOUN, \"keep\": [NOUN, ...], \"poses\": [{{\"image\": PHOTO, \"mask\": PNG}}, ...]}}"
+        ))
+    })?;
+    if file.object.trim().is_empty() {
+        return Err(invalid(
+            "field `object` is empty: name the missing object".into(),
+        ));
+    }
+    if file.poses.is_empty() || file.poses.len() > MAX_POSES {
+        return Err(invalid(format!(
+            "field `poses` lists {} poses; give 1 to {MAX_POSES}",
+            file.poses.len()
+        )));
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let poses = file
+        .poses
+        .iter()
+        .enumerate()
+        .map(|(k, p)| load_pose(dir, k, p))
+        .collect::<Result<_, _>>()?;
+    Ok((file, poses))
+}
+
+fn load_pose(dir: &Path, k: usize, p: &PoseFiles) -> Result<Acceptable, CompleteError> {
+    let image = image_file::read_colour(&dir.join(&p.image))?;
+    let mask_path = dir.join(&p.mask);
+    let grey = image_file::read_colour(&mask_path)?;
+    let at = |reason: String| CompleteError::Invalid {
+        path: mask_path.display().to_string(),
+        reason: format!("acceptable pose {k}: {reason}"),
+    };
+    if grey.dimensions() != image.dimensions() {
+        return Err(at(format!(
+            "the mask is {:?} pixels, its photo `{}` {:?}; they must be the same size",
+            grey.dimensions(),
+            p.image.display(),
+            image.dimensions()
+        )));
+    }
+    let (w, h) = grey.dimensions();
+    let mask = Mask::from_fn(w, h, |u, v| grey.get_pixel(u, v).0.iter().any(|&c| c > 127))
+        .ok_or_else(|| at("the mask is empty: mark the object's pixels white".into()))?;
+    Ok(Acceptable { image, mask })
+}
+
+/// The predicted move of the missing object, in the image: where its centroid goes and by
+/// how much it turns (radians, counter-clockwise as displayed), as the plan has it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Predicted {
+    pub centroid: (f64, f64),
+    pub rotation: f64,
+}
+
+/// The error of a prediction against the closest acceptable pose.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseError {
+    /// Which acceptable pose was closest.
+    pub pose: usize,
+    /// Metres on the table between the predicted and the acceptable centroid.
+    pub position: f64,
+    /// Radians between the orientations, in [0, π]; `None` for an object that looks the same
+    /// at every turn.
+    pub orientation: Option<f64>,
+}
+
+/// Aligned to an acceptable pose's mask, the object must cover it this well (IoU) ...
+const MIN_FIT: f64 = 0.6;
+/// ... at about its own size (the same object under the same camera).
+const MAX_SCALE_OFF: f64 = 0.15;
+/// Masks whose spread across their principal axis is at least this fraction of the spread
+/// along it look the same at every turn.
+const ROUND: f64 = 0.85;
+
+/// The error of `predicted` against the closest of `acceptable` (by position, then
+/// orientation), the object being `mask` in `initial`.
+pub fn error(
+    initial: &RgbImage,
+    mask: &Mask,
+    predicted: Predicted,
+    acceptable: &[Acceptable],
+    names: &[PoseFiles],
+    projector: &Projector,
+) -> Result<PoseError, CompleteError> {
+    let (_, along, across) = mask.principal_axes();
+    let round = across >= ROUND * along;
+    let on_table = |(u, v): (f64, f64)| {
+        projector
+            .to_base(u, v)
+            .map_err(|e| CompleteError::Project(e.to_string()))
+    };
+    let at = on_table(predicted.centroid)?;
+    let mut best: Option<PoseError> = None;
+    for (k, a) in acceptable.iter().enumerate() {
+        let t = pose::estimate(initial, mask, &a.image, &a.mask, &pose::Params::default());
+        if t.fit < MIN_FIT || (t.scale - 1.0).abs() > MAX_SCALE_OFF {
+            return Err(CompleteError::NotTheObject {
+                pose: k,
+                mask: names
+                    .get(k)
+                    .map_or(String::new(), |n| n.mask.display().to_string()),
+                fit: t.fit,
+                scale: t.scale,
+            });
+        }
+        let there = on_table((t.goal_x, t.goal_y))?;
+        let e = PoseError {
+            pose: k,
+            position: (there.x - at.x).hypot(there.y - at.y),
+            orientation: (!round).then(|| wrap_angle(t.rotation - predicted.rotation).abs()),
+        };
+        let closer = best.is_none_or(|b| {
+            (e.position, e.orientation.unwrap_or(0.0)) < (b.position, b.orientation.unwrap_or(0.0))
+        });
+        if closer {
+            best = Some(e);
+        }
+    }
+    // `read` refuses files without poses.
+    best.ok_or_else(|| CompleteError::Invalid {
+        path: String::new(),
+        reason: "no acceptable poses".into(),
+    })
+}
+
+/// The median of `xs` (the mean of the middle two for an even count); `None` when empty.
+pub fn median(xs: &[f64]) -> Option<f64> {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    (n > 0).then(|| {
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        }
+    })
+}
+
+/// Writes a synthetic completion task as a user would lay it out: `rgb.png`, `depth.png`,
+/// `camera.json` and the rest of [`dallebot_scene::write`] for the initial scene, and
+/// `acceptable.json` with a rendered photo and mask per acceptable pose.
+pub fn write_task(dir: &Path, task: &Task) -> Result<AcceptableFile, dallebot_scene::WriteError> {
+    let view = dallebot_scene::render(&task.initial);
+    dallebot_scene::write(dir, &task.initial, &view)?;
+    let fail = |p: &Path, e: &dyn std::fmt::Display| dallebot_scene::WriteError::Write {
+        path: p.display().to_string(),
+        detail: e.to_string(),
+    };
+    let noun = |k: usize| task.initial.objects[k].instance.class.to_string();
+    let mut poses = Vec::new();
+    for (n, &pose) in task.acceptable.iter().enumerate() {
+        let view = dallebot_scene::render(&task.with_missing_at(pose));
+        let files = PoseFiles {
+            image: format!("acceptable-{n}.png").into(),
+            mask: format!("acceptable-{n}-mask.png").into(),
+        };
+        let p = dir.join(&files.image);
+        view.rgb.save(&p).map_err(|e| fail(&p, &e))?;
+        let p = dir.join(&files.mask);
+        view.mask(task.missing).save(&p).map_err(|e| fail(&p, &e))?;
+        poses.push(files);
+    }
+    let file = AcceptableFile {
+        object: noun(task.missing),
+        keep: (0..task.initial.objects.len())
+            .filter(|&k| k != task.missing)
+            .map(noun)
+            .collect(),
+        poses,
+    };
+    let p = dir.join("acceptable.json");
+    let json = serde_json::to_string_pretty(&file).expect("an acceptable-poses file serialises");
+    std::fs::write(&p, json).map_err(|e| fail(&p, &e))?;
+    Ok(file)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::project;
+    use dallebot_scene::setting;
+
+    /// The fork's task of the setting of `seed`, written to `dir` and read back, with the
+    /// projector of its camera and the fork's mask in the initial view.
+    struct Written {
+        task: Task,
+        initial: RgbImage,
+        mask: Mask,
+        file: AcceptableFile,
+        poses: Vec<Acceptable>,
+        projector: Projector,
+    }
+
+    fn written(seed: u64, missing: usize, dir: &Path) -> Written {
+        let s = setting::setting(seed, 0.64, 700);
+        let task = setting::task(&s, missing, seed).unwrap();
+        write_task(dir, &task).unwrap();
+        let (file, poses) = read(&dir.join("acceptable.json")).unwrap();
+        let view = dallebot_scene::render(&task.initial);
+        let cam = task.initial.camera;
+        let projector = Projector {
+            intrinsics: cam.intrinsics,
+            plane: project::fit_table_plane(&view.depth, &cam.intrinsics, 0.004).unwrap(),
+            camera_to_base: project::default_camera_to_base(&cam.camera_to_table),
+            assumed: false,
+        };
+        let grey = view.mask(missing);
+        let mask = Mask::from_fn(700, 700, |u, v| grey.get_pixel(u, v).0[0] > 0).unwrap();
+        Written {
+            task,
+            initial: view.rgb,
+            mask,
+            file,
+            poses,
+            projector,
+        }
+    }
+
+    /// The prediction that puts the object exactly at acceptable pose `k`, shifted by
+    /// `shift` pixels and turned by `turn` more.
+    fn predicting(w: &Written, k: usize, shift: (f64, f64), turn: f64) -> Predicted {
+        let (cu, cv) = w.poses[k].mask.centroid();
+        let from = w.task.initial.objects[w.task.missing].pose.theta;
+        Predicted {
+            centroid: (cu + shift.0, cv + shift.1),
+            rotation: wrap_angle(w.task.acceptable[k].theta - from + turn),
+        }
+    }
+
+    fn error_of(w: &Written, p: Predicted) -> PoseError {
+        error(
+            &w.initial,
+            &w.mask,
+            p,
+            &w.poses,
+            &w.file.poses,
+            &w.projector,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_prediction_at_an_acceptable_pose_has_no_error_and_a_moved_one_its_move() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = written(3, 1, dir.path());
+        assert_eq!(w.file.object, "fork");
+        assert_eq!(w.file.keep, ["plate", "knife", "spoon"]);
+        let mpp = w.task.initial.camera.metres_per_pixel();
+        for k in 0..w.poses.len() {
+            let e = error_of(&w, predicting(&w, k, (0.0, 0.0), 0.0));
+            assert_eq!(e.pose, k);
+            assert!(e.position < 0.002, "pose {k}: {e:?}");
+            assert!(
+                e.orientation.unwrap() < 1f64.to_radians(),
+                "pose {k}: {e:?}"
+            );
+        }
+        // 30 pixels off and turned by 10 degrees: that far from the own pose, unless
+        // another acceptable pose is nearer.
+        let e = error_of(&w, predicting(&w, 0, (30.0, 0.0), 10f64.to_radians()));
+        assert!(e.position <= 30.0 * mpp + 0.002, "{e:?}");
+        if e.pose == 0 {
+            assert!((e.position - 30.0 * mpp).abs() < 0.002, "{e:?}");
+            assert!(
+                (e.orientation.unwrap().to_degrees() - 10.0).abs() < 1.0,
+                "{e:?}"
+            );
+        }
+        // Turned right round, a fork is 180 degrees off.
+        let e = error_of(&w, predicting(&w, 0, (0.0, 0.0), std::f64::consts::PI));
+        assert!(e.orientation.unwrap().to_degrees() > 178.0, "{e:?}");
+    }
+
+    #[test]
+    fn a_plate_has_no_orientation_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = written(5, 0, dir.path());
+        let e = error_of(&w, predicting(&w, 0, (0.0, -20.0), 0.5));
+        assert_eq!(e.orientation, None);
+        assert!((e.position - 20.0 * w.task.initial.camera.metres_per_pixel()).abs() < 0.002);
+    }
+
+    #[test]
+    fn a_mask_of_another_object_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = written(3, 1, dir.path());
+        // The plate's mask given as the fork's acceptable pose.
+        let plate = written(3, 0, &dir.path().join("plate"));
+        w.poses[0].mask = plate.mask;
+        let e = error(
+            &w.initial,
+            &w.mask,
+            predicting(&w, 0, (0.0, 0.0), 0.0),
+            &w.poses,
+            &w.file.poses,
+            &w.projector,
+        )
+        .unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains(
+                "acceptable pose 0 (`acceptable-0-mask.png`) does not show the missing object"
+            ),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn bad_files_are_refused_with_the_file_and_what_to_do() {
+        let dir = tempfile::tempdir().unwrap();
+        written(3, 1, dir.path());
+        let path = dir.path().join("acceptable.json");
+        let refused = |text: &str| {
+            std::fs::write(&path, text).unwrap();
+            match read(&path) {
+                Err(e) => e.to_string(),
+                Ok(_) => panic!("accepted {text}"),
+            }
+        };
+        let e = refused(r#"{"object": "fork", "poses": [], "keep": []}"#);
+        assert!(
+            e.contains("acceptable.json") && e.contains("give 1 to 64"),
+            "{e}"
+        );
+        let e = refused(r#"{"object": "fork", "poses": [{"image": "rgb.png"}]}"#);
+        assert!(
+            e.contains("missing field `mask`") && e.contains("line 1"),
+            "{e}"
+        );
+        let e = refused(r#"{"object": "fork", "pose": []}"#);
+        assert!(e.contains("unknown field `pose`"), "{e}");
+        let e = refused(r#"{"object": "", "poses": [{"image": "rgb.png", "mask": "mask_0.png"}]}"#);
+        assert!(e.contains("`object` is empty"), "{e}");
+        let e = refused(
+            r#"{"object": "fork", "poses": [{"image": "rgb.png", "mask": "nothing.png"}]}"#,
+        );
+        assert!(e.contains("nothing.png"), "{e}");
+        let black = image::GrayImage::new(700, 700);
+        black.save(dir.path().join("black.png")).unwrap();
+        let e =
+            refused(r#"{"object": "fork", "poses": [{"image": "rgb.png", "mask": "black.png"}]}"#);
+        assert!(
+            e.contains("black.png") && e.contains("acceptable pose 0: the mask is empty"),
+            "{e}"
+        );
+        image::GrayImage::new(70, 70)
+            .save(dir.path().join("small.png"))
+            .unwrap();
+        let e =
+            refused(r#"{"object": "fork", "poses": [{"image": "rgb.png", "mask": "small.png"}]}"#);
+        assert!(e.contains("must be the same size"), "{e}");
+        std::fs::write(&path, vec![b' '; 2 << 20]).unwrap();
+        assert!(
+            read(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("more than the")
+        );
+    }
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[]), None);
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+    }
+}
