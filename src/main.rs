@@ -5,7 +5,7 @@ mod commands;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use commands::{dataflow, figures, models, plan, processes, recording, run};
+use commands::{complete, dataflow, figures, models, plan, processes, recording, run};
 use dallebot::diagnostic::Diagnostics;
 use std::process::ExitCode;
 
@@ -40,6 +40,9 @@ enum Command {
     /// Plan a rearrangement for your own images: the pipeline of dataflow.yaml with the
     /// camera reading files and, with --goal, your goal images in place of imagine.
     Plan(plan::PlanArgs),
+    /// Complete a partial arrangement (paper IV-C): the objects named by --keep stay, the
+    /// missing one is placed; with --acceptable, its error against the closest acceptable pose.
+    Complete(complete::CompleteArgs),
     /// Write a synthetic scene: rgb.png, depth.png (mm), camera.json, truth.json, masks.
     Scene(figures::SceneArgs),
     /// Figures on synthetic scenes with ground truth (the README's figures).
@@ -97,6 +100,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Replay(args) => recording::replay(args),
         Command::Inspect(args) => recording::inspect(args),
         Command::Plan(args) => done(plan::plan(args)),
+        Command::Complete(args) => done(complete::complete(args)),
         Command::Scene(args) => done(figures::scene(args)),
         Command::Eval(args) => done(figures::eval(args)),
         Command::Models(args) => done(models::models(args)),

@@ -29,6 +29,10 @@ pub struct AcceptableFile {
     /// The nouns of the objects kept where they are.
     #[serde(default)]
     pub keep: Vec<String>,
+    /// The missing object's mask in the initial image; without it, the one the pipeline's
+    /// segmentation finds (which may miss a part, such as a dark handle on a dark table).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial_mask: Option<PathBuf>,
     pub poses: Vec<PoseFiles>,
 }
 
@@ -74,7 +78,7 @@ pub enum CompleteError {
 }
 
 /// Reads and checks `acceptable.json` and the photos and masks it lists.
-pub fn read(path: &Path) -> Result<(AcceptableFile, Vec<Acceptable>), CompleteError> {
+pub fn read(path: &Path) -> Result<Acceptables, CompleteError> {
     let name = path.display().to_string();
     let invalid = |reason: String| CompleteError::Invalid {
         path: name.clone(),
@@ -110,43 +114,82 @@ pub fn read(path: &Path) -> Result<(AcceptableFile, Vec<Acceptable>), CompleteEr
         )));
     }
     let dir = path.parent().unwrap_or(Path::new("."));
-    let poses = file
+    let poses: Vec<Acceptable> = file
         .poses
         .iter()
         .enumerate()
-        .map(|(k, p)| load_pose(dir, k, p))
-        .collect::<Result<_, _>>()?;
-    Ok((file, poses))
+        .map(|(k, p)| {
+            let image = image_file::read_colour(&dir.join(&p.image))?;
+            let what = format!("acceptable pose {k}");
+            let mask = read_mask(&dir.join(&p.mask), &what, image.dimensions(), &p.image)?;
+            Ok(Acceptable { image, mask })
+        })
+        .collect::<Result<_, CompleteError>>()?;
+    let initial_mask = match &file.initial_mask {
+        Some(m) => {
+            let size = poses[0].image.dimensions();
+            let photo = &file.poses[0].image;
+            Some(read_mask(&dir.join(m), "initial_mask", size, photo)?)
+        }
+        None => None,
+    };
+    Ok(Acceptables {
+        file,
+        poses,
+        initial_mask,
+    })
 }
 
-fn load_pose(dir: &Path, k: usize, p: &PoseFiles) -> Result<Acceptable, CompleteError> {
-    let image = image_file::read_colour(&dir.join(&p.image))?;
-    let mask_path = dir.join(&p.mask);
-    let grey = image_file::read_colour(&mask_path)?;
+/// What an acceptable-poses file holds, read and checked.
+#[derive(Debug)]
+pub struct Acceptables {
+    pub file: AcceptableFile,
+    pub poses: Vec<Acceptable>,
+    pub initial_mask: Option<Mask>,
+}
+
+/// A mask PNG (non-zero pixels inside) of the size of the photo `beside`.
+fn read_mask(
+    path: &Path,
+    what: &str,
+    size: (u32, u32),
+    beside: &Path,
+) -> Result<Mask, CompleteError> {
+    let grey = image_file::read_colour(path)?;
     let at = |reason: String| CompleteError::Invalid {
-        path: mask_path.display().to_string(),
-        reason: format!("acceptable pose {k}: {reason}"),
+        path: path.display().to_string(),
+        reason: format!("{what}: {reason}"),
     };
-    if grey.dimensions() != image.dimensions() {
+    if grey.dimensions() != size {
         return Err(at(format!(
-            "the mask is {:?} pixels, its photo `{}` {:?}; they must be the same size",
+            "the mask is {:?} pixels, the photo `{}` {size:?}; they must be the same size",
             grey.dimensions(),
-            p.image.display(),
-            image.dimensions()
+            beside.display(),
         )));
     }
-    let (w, h) = grey.dimensions();
-    let mask = Mask::from_fn(w, h, |u, v| grey.get_pixel(u, v).0.iter().any(|&c| c > 127))
-        .ok_or_else(|| at("the mask is empty: mark the object's pixels white".into()))?;
-    Ok(Acceptable { image, mask })
+    let (w, h) = size;
+    Mask::from_fn(w, h, |u, v| grey.get_pixel(u, v).0.iter().any(|&c| c > 127))
+        .ok_or_else(|| at("the mask is empty: mark the object's pixels white".into()))
 }
 
-/// The predicted move of the missing object, in the image: where its centroid goes and by
-/// how much it turns (radians, counter-clockwise as displayed), as the plan has it.
+/// The predicted move of the missing object, in the image, as the plan has it: the point
+/// it moves by (the centroid of the mask the pipeline found), where that point goes, and by
+/// how much the object turns (radians, counter-clockwise as displayed).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Predicted {
-    pub centroid: (f64, f64),
+    pub from: (f64, f64),
+    pub to: (f64, f64),
     pub rotation: f64,
+}
+
+impl Predicted {
+    /// Where the move takes image point `p` of the object.
+    pub fn apply(&self, p: (f64, f64)) -> (f64, f64) {
+        let (s, c) = self.rotation.sin_cos();
+        // y grows downwards: counter-clockwise as displayed is a negative turn in (u, v).
+        let (dx, dy) = (p.0 - self.from.0, -(p.1 - self.from.1));
+        (self.to.0 + c * dx - s * dy, self.to.1 - (s * dx + c * dy))
+    }
 }
 
 /// The error of a prediction against the closest acceptable pose.
@@ -170,7 +213,7 @@ const MAX_SCALE_OFF: f64 = 0.15;
 const ROUND: f64 = 0.85;
 
 /// The error of `predicted` against the closest of `acceptable` (by position, then
-/// orientation), the object being `mask` in `initial`.
+/// orientation), the object being `mask` in `initial` (which `predicted` moves rigidly).
 pub fn error(
     initial: &RgbImage,
     mask: &Mask,
@@ -186,7 +229,7 @@ pub fn error(
             .to_base(u, v)
             .map_err(|e| CompleteError::Project(e.to_string()))
     };
-    let at = on_table(predicted.centroid)?;
+    let at = on_table(predicted.apply(mask.centroid()))?;
     let mut best: Option<PoseError> = None;
     for (k, a) in acceptable.iter().enumerate() {
         let t = pose::estimate(initial, mask, &a.image, &a.mask, &pose::Params::default());
@@ -234,6 +277,89 @@ pub fn median(xs: &[f64]) -> Option<f64> {
     })
 }
 
+/// An object's figures in the paper: its noun, centimetres and degrees.
+pub type PaperCell = (&'static str, f64, Option<f64>);
+
+/// The paper's Table II: per method, per object (Fork, Plate, Spoon, Knife), the median
+/// position error (cm) and orientation error (degrees; none for the plate) over ten users.
+pub const PAPER_TABLE_II: [(&str, [PaperCell; 4]); 3] = [
+    (
+        "rand-no-coll",
+        [
+            ("fork", 25.85, Some(70.32)),
+            ("plate", 10.78, None),
+            ("spoon", 27.47, Some(42.56)),
+            ("knife", 23.51, Some(99.32)),
+        ],
+    ),
+    (
+        "geometric",
+        [
+            ("fork", 15.59, Some(40.57)),
+            ("plate", 2.29, None),
+            ("spoon", 23.83, Some(86.11)),
+            ("knife", 11.58, Some(1.47)),
+        ],
+    ),
+    (
+        "dall-e-bot",
+        [
+            ("fork", 4.95, Some(1.26)),
+            ("plate", 1.28, None),
+            ("spoon", 2.13, Some(2.72)),
+            ("knife", 2.1, Some(3.27)),
+        ],
+    ),
+];
+
+/// One method's figures for one object over all users: medians of the errors of the runs
+/// that gave a pose, and how many did not.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cell {
+    pub method: String,
+    pub object: String,
+    /// Median position error, centimetres.
+    pub position_cm: Option<f64>,
+    /// Median orientation error, degrees (none for objects without orientation).
+    pub orientation_deg: Option<f64>,
+    pub runs: usize,
+    pub failed: usize,
+}
+
+/// Table II's cells from every run's `(method, object, error)`, a failed run having no
+/// error; in the order methods and objects first appear.
+pub fn table(runs: &[(String, String, Option<PoseError>)]) -> Vec<Cell> {
+    let mut cells: Vec<Cell> = Vec::new();
+    for (method, object, _) in runs {
+        if cells
+            .iter()
+            .any(|c| &c.method == method && &c.object == object)
+        {
+            continue;
+        }
+        let errors: Vec<Option<PoseError>> = runs
+            .iter()
+            .filter(|(m, o, _)| m == method && o == object)
+            .map(|(_, _, e)| *e)
+            .collect();
+        let ok: Vec<PoseError> = errors.iter().flatten().copied().collect();
+        let positions: Vec<f64> = ok.iter().map(|e| 100.0 * e.position).collect();
+        let orientations: Vec<f64> = ok
+            .iter()
+            .filter_map(|e| e.orientation.map(f64::to_degrees))
+            .collect();
+        cells.push(Cell {
+            method: method.clone(),
+            object: object.clone(),
+            position_cm: median(&positions),
+            orientation_deg: median(&orientations),
+            runs: errors.len(),
+            failed: errors.len() - ok.len(),
+        });
+    }
+    cells
+}
+
 /// Writes a synthetic completion task as a user would lay it out: `rgb.png`, `depth.png`,
 /// `camera.json` and the rest of [`dallebot_scene::write`] for the initial scene, and
 /// `acceptable.json` with a rendered photo and mask per acceptable pose.
@@ -264,6 +390,8 @@ pub fn write_task(dir: &Path, task: &Task) -> Result<AcceptableFile, dallebot_sc
             .filter(|&k| k != task.missing)
             .map(noun)
             .collect(),
+        // The object's mask as rendered: the figures measure placing, not segmentation.
+        initial_mask: Some(format!("mask_{}.png", task.missing).into()),
         poses,
     };
     let p = dir.join("acceptable.json");
@@ -293,7 +421,7 @@ mod tests {
         let s = setting::setting(seed, 0.64, 700);
         let task = setting::task(&s, missing, seed).unwrap();
         write_task(dir, &task).unwrap();
-        let (file, poses) = read(&dir.join("acceptable.json")).unwrap();
+        let Acceptables { file, poses, .. } = read(&dir.join("acceptable.json")).unwrap();
         let view = dallebot_scene::render(&task.initial);
         let cam = task.initial.camera;
         let projector = Projector {
@@ -320,7 +448,8 @@ mod tests {
         let (cu, cv) = w.poses[k].mask.centroid();
         let from = w.task.initial.objects[w.task.missing].pose.theta;
         Predicted {
-            centroid: (cu + shift.0, cv + shift.1),
+            from: w.mask.centroid(),
+            to: (cu + shift.0, cv + shift.1),
             rotation: wrap_angle(w.task.acceptable[k].theta - from + turn),
         }
     }
@@ -367,6 +496,28 @@ mod tests {
         // Turned right round, a fork is 180 degrees off.
         let e = error_of(&w, predicting(&w, 0, (0.0, 0.0), std::f64::consts::PI));
         assert!(e.orientation.unwrap().to_degrees() > 178.0, "{e:?}");
+    }
+
+    #[test]
+    fn a_predicted_move_turns_about_its_point_counter_clockwise_as_displayed() {
+        let p = Predicted {
+            from: (10.0, 10.0),
+            to: (100.0, 50.0),
+            rotation: std::f64::consts::FRAC_PI_2,
+        };
+        let near = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0).hypot(a.1 - b.1) < 1e-9;
+        assert!(near(p.apply((10.0, 10.0)), (100.0, 50.0)));
+        // A point to the right of `from` ends above `to` (smaller v).
+        assert!(near(p.apply((15.0, 10.0)), (100.0, 45.0)));
+    }
+
+    #[test]
+    fn the_written_task_names_the_objects_mask_in_the_initial_image() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = written(3, 2, dir.path());
+        let a = read(&dir.path().join("acceptable.json")).unwrap();
+        assert_eq!(a.file.initial_mask, Some("mask_2.png".into()));
+        assert_eq!(a.initial_mask.unwrap(), w.mask);
     }
 
     #[test]
@@ -454,6 +605,36 @@ mod tests {
                 .to_string()
                 .contains("more than the")
         );
+    }
+
+    #[test]
+    fn the_table_takes_medians_per_method_and_object_and_counts_failures() {
+        let e = |position: f64, deg: Option<f64>| {
+            Some(PoseError {
+                pose: 0,
+                position,
+                orientation: deg.map(f64::to_radians),
+            })
+        };
+        let run = |m: &str, o: &str, e| (m.to_owned(), o.to_owned(), e);
+        let cells = table(&[
+            run("geometric", "fork", e(0.01, Some(10.0))),
+            run("geometric", "plate", e(0.05, None)),
+            run("geometric", "fork", e(0.03, Some(30.0))),
+            run("geometric", "fork", None),
+            run("dall-e-bot", "fork", e(0.02, Some(2.0))),
+        ]);
+        assert_eq!(cells.len(), 3);
+        let fork = &cells[0];
+        assert_eq!(
+            (fork.method.as_str(), fork.object.as_str()),
+            ("geometric", "fork")
+        );
+        assert!((fork.position_cm.unwrap() - 2.0).abs() < 1e-9);
+        assert!((fork.orientation_deg.unwrap() - 20.0).abs() < 1e-9);
+        assert_eq!((fork.runs, fork.failed), (3, 1));
+        assert_eq!(cells[1].orientation_deg, None);
+        assert_eq!(cells[2].method, "dall-e-bot");
     }
 
     #[test]

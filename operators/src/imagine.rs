@@ -377,15 +377,14 @@ fn arrange(
         name: Vec::new(),
     };
     let has = |c: Class| req.movable.contains(&c);
-    // A plate kept where it is (placed by an earlier step) anchors the setting.
-    let kept_plate = req
-        .stationary
-        .iter()
-        .find(|(c, _)| *c == Class::Plate)
-        .map(|(_, m)| m.centroid());
-    let cutlery = has(Class::Fork) || has(Class::Knife) || has(Class::Spoon);
-    if cutlery && (has(Class::Plate) || kept_plate.is_some()) {
-        place_setting(&mut d, rng.random_bool(0.25), kept_plate);
+    let kept = |c: Class| req.stationary.iter().any(|(k, _)| *k == c);
+    let cutlery = [Class::Fork, Class::Knife, Class::Spoon];
+    let setting = (has(Class::Plate) || kept(Class::Plate))
+        && cutlery.iter().any(|&c| has(c) || kept(c))
+        && [Class::Plate].into_iter().chain(cutlery).any(has);
+    if setting {
+        let random_hand = rng.random_bool(0.25);
+        place_setting(&mut d, random_hand, req.stationary);
     } else if has(Class::Keyboard) {
         desk(&mut d);
     }
@@ -409,33 +408,50 @@ fn arrange(
 
 /// A place setting: the plate in the middle, knife and spoon on one side and forks on the
 /// other, all upright and parallel, a mug or bowl above the plate on the knife's side.
-fn place_setting(d: &mut Draft, left_handed: bool, kept_plate: Option<(f64, f64)>) {
+///
+/// What is kept where it lies conditions the rest, as an inpainting model paints around
+/// it: a kept plate is the setting's centre; without one, the plate goes between (or
+/// beside) the kept cutlery, at their height; kept cutlery says which hand the setting is
+/// for (else `random_hand` does) and takes its slot, the rest laid beyond it.
+fn place_setting(d: &mut Draft, random_hand: bool, kept: &[(Class, &Mask)]) {
+    let (pl, _) = (d.size)(Class::Plate);
+    let gap = d.gap;
+    let kept_of = |c: Class| kept.iter().find(|(k, _)| *k == c).map(|(_, m)| *m);
+    let plate = kept_of(Class::Plate).map(Mask::centroid);
+    let left_handed = handedness(kept, plate).unwrap_or(random_hand);
     d.name.push(if left_handed {
         "place setting (left-handed)"
     } else {
         "place setting"
     });
-    let (pl, _) = (d.size)(Class::Plate);
-    let (cu, cv) = match kept_plate {
+    let side = if left_handed { -1.0 } else { 1.0 };
+    let (cu, cv) = match plate {
         Some(at) => at,
         None => {
+            let at = plate_between(kept, side, pl / 2.0 + gap).unwrap_or((d.cu, d.cv));
             d.take(Class::Plate);
-            d.put(Class::Plate, d.cu, d.cv, 0.0);
-            (d.cu, d.cv)
+            d.put(Class::Plate, at.0, at.1, 0.0);
+            at
         }
     };
-    let gap = d.gap;
-    let side = if left_handed { -1.0 } else { 1.0 };
+    // How far from the plate's centre a side's next piece of cutlery may begin: past the
+    // rim, or past a kept piece in that slot.
+    let past = |m: &Mask, side: f64| {
+        let (u0, _, u1, _) = m.bbox();
+        side * (if side > 0.0 { u1 as f64 } else { u0 as f64 } - cu) + gap
+    };
     // Cutlery upright (head towards the top of the image), parallel.
     let mut x_right = pl / 2.0 + gap;
-    let mut x_left = pl / 2.0 + gap;
     for c in [Class::Knife, Class::Spoon] {
-        if d.take(c) {
+        if let Some(m) = kept_of(c) {
+            x_right = x_right.max(past(m, side));
+        } else if d.take(c) {
             let (_, w) = (d.size)(c);
             d.put(c, cu + side * (x_right + w / 2.0), cv, FRAC_PI_2);
             x_right += w + gap;
         }
     }
+    let mut x_left = kept_of(Class::Fork).map_or(pl / 2.0 + gap, |m| past(m, -side));
     while d.take(Class::Fork) {
         let (_, w) = (d.size)(Class::Fork);
         d.put(Class::Fork, cu - side * (x_left + w / 2.0), cv, FRAC_PI_2);
@@ -451,6 +467,65 @@ fn place_setting(d: &mut Draft, left_handed: bool, kept_plate: Option<(f64, f64)
             d.put(c, u, v, 0.0);
         }
     }
+}
+
+/// Which hand kept cutlery says the setting is for: a fork right of the plate, or a knife or
+/// spoon left of it, is a left-handed setting (without a plate, a fork right of a knife or
+/// spoon); `None` when nothing kept says.
+fn handedness(kept: &[(Class, &Mask)], plate: Option<(f64, f64)>) -> Option<bool> {
+    let u = |c: Class| {
+        kept.iter()
+            .find(|(k, _)| *k == c)
+            .map(|(_, m)| m.centroid().0)
+    };
+    let knife_side = u(Class::Knife).or(u(Class::Spoon));
+    match (plate, u(Class::Fork), knife_side) {
+        (Some((pu, _)), Some(f), _) => Some(f > pu),
+        (Some((pu, _)), None, Some(k)) => Some(k < pu),
+        (None, Some(f), Some(k)) => Some(f > k),
+        _ => None,
+    }
+}
+
+/// Where a plate goes among kept cutlery (`side`: +1 when knives are right of the plate):
+/// midway between the innermost pieces of both sides, or `reach` inwards of one side's, at
+/// the height of their centres; `None` without kept cutlery.
+fn plate_between(kept: &[(Class, &Mask)], side: f64, reach: f64) -> Option<(f64, f64)> {
+    let cutlery: Vec<&Mask> = kept
+        .iter()
+        .filter(|(c, _)| matches!(c, Class::Fork | Class::Knife | Class::Spoon))
+        .map(|(_, m)| *m)
+        .collect();
+    // The inner edge of each side: forks are on -side, knife and spoon on +side.
+    let inner = |on_knife_side: bool| {
+        kept.iter()
+            .filter(|(c, _)| matches!(c, Class::Knife | Class::Spoon) == on_knife_side)
+            .filter(|(c, _)| matches!(c, Class::Fork | Class::Knife | Class::Spoon))
+            .map(|(_, m)| {
+                let (u0, _, u1, _) = m.bbox();
+                // The edge towards the plate.
+                if (side > 0.0) == on_knife_side {
+                    u0 as f64
+                } else {
+                    u1 as f64
+                }
+            })
+            .reduce(|a, b| {
+                if (side > 0.0) == on_knife_side {
+                    a.min(b)
+                } else {
+                    a.max(b)
+                }
+            })
+    };
+    let u = match (inner(false), inner(true)) {
+        (Some(f), Some(k)) => (f + k) / 2.0,
+        (Some(f), None) => f + side * reach,
+        (None, Some(k)) => k - side * reach,
+        (None, None) => return None,
+    };
+    let v = cutlery.iter().map(|m| m.centroid().1).sum::<f64>() / cutlery.len() as f64;
+    Some((u, v))
 }
 
 /// A desk: the keyboard below the centre, the mouse to its right, a mug above its right

@@ -13,12 +13,25 @@ pub struct SceneArgs {
     /// dining, fruit, desk or mixed (default: chosen from the seed).
     #[arg(long)]
     kind: Option<String>,
+    /// Instead, a task of completing a partial arrangement (paper IV-C): a diner's place
+    /// setting with this object (plate, fork, knife or spoon) moved elsewhere on the table,
+    /// and acceptable.json with a photo and a mask of each pose the diner accepts for it.
+    #[arg(long, value_name = "NOUN", conflicts_with = "kind")]
+    completion: Option<String>,
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
 }
 
 pub fn scene(args: SceneArgs) -> Result<()> {
-    let SceneArgs { seed, kind, out } = args;
+    let SceneArgs {
+        seed,
+        kind,
+        completion,
+        out,
+    } = args;
+    if let Some(noun) = completion {
+        return completion_task(seed, &noun, &out);
+    }
     use dallebot_scene::synth;
     let kind = kind
         .map(|k| k.parse::<synth::Kind>())
@@ -38,6 +51,37 @@ pub fn scene(args: SceneArgs) -> Result<()> {
     );
     Ok(())
 }
+
+/// `dallebot scene --completion NOUN`: the diner `seed`'s setting, NOUN missing.
+fn completion_task(seed: u64, noun: &str, out: &std::path::Path) -> Result<()> {
+    use dallebot_scene::setting;
+    let missing = setting::CLASSES
+        .iter()
+        .position(|c| c.noun() == noun)
+        .with_context(|| {
+            format!("--completion {noun}: a setting has a plate, fork, knife and spoon")
+        })?;
+    let task = completion_of(seed, missing);
+    let file = dallebot_operators::complete::write_task(out, &task)?;
+    eprintln!(
+        "wrote the task of putting back the {noun} (diner {seed}, {} acceptable poses) to {}",
+        file.poses.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// The completion task of diner `seed` with object `missing` of the setting moved away; a
+/// diner whose table has no free place for it is followed by the next.
+pub fn completion_of(seed: u64, missing: usize) -> dallebot_scene::setting::Task {
+    use dallebot_scene::setting;
+    (seed..)
+        .find_map(|s| setting::task(&setting::setting(s, COMPLETION_TABLE_M, 700), missing, s))
+        .expect("some diner leaves room")
+}
+
+/// Metres of table in view in completion tasks: room beside a place setting for the plate.
+const COMPLETION_TABLE_M: f64 = 0.64;
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
@@ -70,6 +114,27 @@ pub struct EvalArgs {
     /// feature maps; needs ONNX Runtime).
     #[arg(long, default_value = "photometric")]
     flips: String,
+    /// paper: folders of completion tasks (each with acceptable.json and its initial image);
+    /// without it, synthetic diners' place settings.
+    #[arg(long, value_name = "DIR")]
+    scenes: Option<PathBuf>,
+    /// paper: how many synthetic diners (the paper asked ten users).
+    #[arg(long, default_value_t = 10)]
+    users: u64,
+    /// paper: the methods compared (any `layout.mode`).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "rand-no-coll,geometric,dall-e-bot"
+    )]
+    methods: Vec<String>,
+    /// paper: a pipeline parameter for every run, `node.param=value` (repeatable), e.g.
+    /// another generator backend.
+    #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
+    set: Vec<String>,
+    /// paper: the folder for the tasks, each run's goal image and plan, and table.json.
+    #[arg(long, value_name = "DIR", default_value = "paper")]
+    out: PathBuf,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -79,11 +144,24 @@ enum EvalWhat {
     Pose,
     /// Perception on real photographs with hand-made ground truth (tests/photos/).
     Photos,
+    /// The paper's experiment of completing a partial arrangement (Table II).
+    Paper,
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
-    if let EvalWhat::Photos = args.what {
-        return eval_photos(&args);
+    match args.what {
+        EvalWhat::Photos => return eval_photos(&args),
+        EvalWhat::Paper => {
+            return super::paper::eval_paper(super::paper::Paper {
+                scenes: args.scenes,
+                users: args.users,
+                methods: args.methods,
+                set: args.set,
+                out: args.out,
+                json: args.json,
+            });
+        }
+        _ => {}
     }
     let EvalArgs {
         what,
@@ -135,7 +213,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             let r = eval::evaluate_pose(range.start, total as usize, judge.as_deref());
             serde_json::to_value(r)?
         }
-        EvalWhat::Photos => unreachable!("handled above"),
+        EvalWhat::Photos | EvalWhat::Paper => unreachable!("handled above"),
     };
     if show {
         eprintln!();

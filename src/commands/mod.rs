@@ -1,8 +1,10 @@
 //! The subcommands of `dallebot`, one module each; `main` only parses and dispatches.
 
+pub mod complete;
 pub mod dataflow;
 pub mod figures;
 pub mod models;
+pub mod paper;
 pub mod plan;
 pub mod processes;
 pub mod recording;

@@ -3,7 +3,7 @@
 use super::{overrides, stop_on_ctrl_c};
 use anyhow::{Context, Result};
 use dallebot::dataflow::Dataflow;
-use dallebot::executor::{self, RunOptions};
+use dallebot::executor::{self, RunOptions, RunReport};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
@@ -12,41 +12,41 @@ pub struct PlanArgs {
     /// The top-down image of the table (JPEG, PNG or WebP, read by content; EXIF
     /// orientation applied).
     #[arg(long, value_name = "IMAGE")]
-    initial: PathBuf,
+    pub(super) initial: PathBuf,
     /// Its depth image (16-bit PNG, millimetres); without it the table is taken to be
     /// flat and where the default camera sees it.
     #[arg(long, value_name = "DEPTH.png")]
-    depth: Option<PathBuf>,
+    pub(super) depth: Option<PathBuf>,
     /// The camera (intrinsics and camera-to-table pose, as `dallebot scene` writes
     /// camera.json); without it the documented default camera.
     #[arg(long, value_name = "CAMERA.json")]
-    intrinsics: Option<PathBuf>,
+    pub(super) intrinsics: Option<PathBuf>,
     /// Goal images from any generator (JPEG, PNG or WebP, the initial image's size;
     /// repeatable); the best-matching one is used. Without them the offline generator
     /// imagines goals.
     #[arg(long, value_name = "IMAGE")]
-    goal: Vec<PathBuf>,
+    pub(super) goal: Vec<PathBuf>,
     /// Folder for plan.json, report.html, goal.png and summary.txt.
     #[arg(long, value_name = "DIR")]
-    out: PathBuf,
+    pub(super) out: PathBuf,
     /// Record every stream to this MCAP file.
     #[arg(long, value_name = "OUT.mcap")]
-    record: Option<PathBuf>,
+    pub(super) record: Option<PathBuf>,
     /// Which perception: `learned` (the detector fused with the table model, MobileNetV2's
     /// nouns and embeddings; needs ONNX Runtime and the models), `classical`, or `auto`:
     /// learned when the runtime and the models are there, classical otherwise.
     #[arg(long, value_enum, default_value = "auto")]
-    perception: Perception,
+    pub(super) perception: Perception,
     /// Override a pipeline parameter: `node.param=value` (repeatable; wins over --perception).
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
-    set: Vec<String>,
+    pub(super) set: Vec<String>,
     /// Ask a generator service anew instead of taking its answers from the cache.
     #[arg(long)]
-    no_cache: bool,
+    pub(super) no_cache: bool,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Perception {
+pub(super) enum Perception {
     Auto,
     Learned,
     Classical,
@@ -83,11 +83,27 @@ fn perception(choice: Perception) -> Result<Vec<String>> {
 }
 
 pub fn plan(args: PlanArgs) -> Result<()> {
-    let mut all = plan_overrides(&args)?;
+    embedded(&args, &[], false)?;
+    print!(
+        "{}",
+        std::fs::read_to_string(args.out.join("summary.txt")).unwrap_or_default()
+    );
+    eprintln!(
+        "wrote {0}/plan.json and {0}/report.html",
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Runs the embedded pipeline on the user's files with `extra` overrides before the user's
+/// own `--set`s; `collect` keeps every message in the report.
+pub(super) fn embedded(args: &PlanArgs, extra: &[String], collect: bool) -> Result<RunReport> {
+    let mut all = plan_overrides(args)?;
     all.extend(perception(args.perception)?);
     if args.no_cache {
         all.push("imagine.cache=none".to_owned());
     }
+    all.extend(extra.iter().cloned());
     all.extend(args.set.iter().cloned());
     let mut df = Dataflow::from_text(
         "dataflow.yaml (embedded)",
@@ -100,21 +116,14 @@ pub fn plan(args: PlanArgs) -> Result<()> {
         pace: false,
         progress: std::io::stderr().is_terminal(),
         stop: Some(stop_on_ctrl_c()),
+        collect,
         ..RunOptions::default()
     };
-    dallebot::run_maybe_recorded(&df, args.record.as_deref(), |tap| {
+    let report = dallebot::run_maybe_recorded(&df, args.record.as_deref(), |tap| {
         executor::run(&df, options, tap)
     })
     .with_context(|| format!("planning for {}", args.initial.display()))?;
-    print!(
-        "{}",
-        std::fs::read_to_string(args.out.join("summary.txt")).unwrap_or_default()
-    );
-    eprintln!(
-        "wrote {0}/plan.json and {0}/report.html",
-        args.out.display()
-    );
-    Ok(())
+    Ok(report)
 }
 
 /// The `--set` overrides that point the embedded pipeline at a user's files.

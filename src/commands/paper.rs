@@ -1,0 +1,253 @@
+//! `dallebot eval paper`: the paper's experiment of completing a partial arrangement
+//! (Section IV-C, Table II) over a folder of tasks, each method on each, with the paper's
+//! figures beside the medians. Without a folder, the tasks are synthetic diners' place
+//! settings laid by rules written apart from the procedural generator's
+//! (`dallebot_scene::setting`).
+
+use super::complete::{self, CompleteArgs, Completion};
+use super::plan::{Perception, PlanArgs};
+use anyhow::{Context, Result, bail};
+use dallebot_operators::complete::{Cell, PAPER_TABLE_II, table};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What `eval paper` is asked to do.
+pub struct Paper {
+    /// Folders of tasks (each with acceptable.json), or `None` for synthetic diners.
+    pub scenes: Option<PathBuf>,
+    /// Synthetic diners (from seed 1).
+    pub users: u64,
+    pub methods: Vec<String>,
+    pub set: Vec<String>,
+    /// Where tasks and runs are written.
+    pub out: PathBuf,
+    pub json: bool,
+}
+
+/// One method's run on one task.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Run {
+    pub task: String,
+    pub method: String,
+    pub object: String,
+    pub completion: Option<Completion>,
+    /// Why the run gave no pose.
+    pub failure: Option<String>,
+}
+
+/// Everything `eval paper` measured; `table.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PaperReport {
+    pub runs: Vec<Run>,
+    pub table: Vec<Cell>,
+}
+
+/// A task: its name, its folder, the initial image found there and the missing object.
+struct Task {
+    name: String,
+    dir: PathBuf,
+    initial: PathBuf,
+    object: String,
+}
+
+pub fn eval_paper(p: Paper) -> Result<()> {
+    if p.methods.is_empty() {
+        bail!("--methods: name at least one, e.g. dall-e-bot,geometric,rand-no-coll");
+    }
+    std::fs::create_dir_all(&p.out).with_context(|| format!("--out {}", p.out.display()))?;
+    let tasks = match &p.scenes {
+        Some(dir) => tasks_in(dir)?,
+        None => synthetic_tasks(p.users, &p.out.join("tasks"))?,
+    };
+    let total = tasks.len() * p.methods.len();
+    let mut runs = Vec::new();
+    for t in &tasks {
+        for method in &p.methods {
+            let run = run_one(t, method, &p)?;
+            eprintln!("[{}/{total}] {}", runs.len() + 1, describe_run(&run));
+            runs.push(run);
+        }
+    }
+    let triples: Vec<_> = runs
+        .iter()
+        .map(|r| {
+            let error = r.completion.as_ref().and_then(|c| c.error);
+            (r.method.clone(), r.object.clone(), error)
+        })
+        .collect();
+    let report = PaperReport {
+        table: table(&triples),
+        runs,
+    };
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(p.out.join("table.json"), &json)?;
+    if p.json {
+        println!("{json}");
+    } else {
+        print!("{}", table_text(&report.table, tasks.len()));
+    }
+    eprintln!("wrote {}/table.json", p.out.display());
+    Ok(())
+}
+
+fn describe_run(r: &Run) -> String {
+    match (&r.completion, &r.failure) {
+        (Some(c), _) => format!("{}: {}", r.task, complete::line(c)),
+        (None, Some(f)) => format!("{}: {}: {} failed: {f}", r.task, r.method, r.object),
+        (None, None) => format!("{}: {}", r.task, r.method),
+    }
+}
+
+/// Runs `method` on task `t`; a run that fails is a result (it counts in the table), a task
+/// whose files are wrong is an error.
+fn run_one(t: &Task, method: &str, p: &Paper) -> Result<Run> {
+    let out = p.out.join("runs").join(&t.name).join(method);
+    let exists = |name: &str| Some(t.dir.join(name)).filter(|f| f.exists());
+    let args = CompleteArgs {
+        plan: PlanArgs {
+            initial: t.initial.clone(),
+            depth: exists("depth.png"),
+            intrinsics: exists("camera.json"),
+            goal: Vec::new(),
+            out: out.clone(),
+            record: None,
+            perception: Perception::Classical,
+            set: p.set.clone(),
+            no_cache: false,
+        },
+        keep: Vec::new(),
+        missing: None,
+        acceptable: Some(t.dir.join("acceptable.json")),
+        method: method.to_owned(),
+    };
+    let (completion, failure) = match complete::run(&args) {
+        Ok(c) => (Some(c), None),
+        Err(e) => (None, Some(format!("{e:#}"))),
+    };
+    // Each run's goal image and plan stay; its HTML report would take megabytes per run.
+    let _ = std::fs::remove_file(out.join("report.html"));
+    Ok(Run {
+        task: t.name.clone(),
+        method: method.to_owned(),
+        object: t.object.clone(),
+        completion,
+        failure,
+    })
+}
+
+/// The task folders under `dir`: each holds acceptable.json and the initial image as
+/// rgb.png or initial.{png,jpg,jpeg,webp}, optionally depth.png and camera.json.
+fn tasks_in(dir: &Path) -> Result<Vec<Task>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("--scenes {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("acceptable.json").is_file())
+        .collect();
+    dirs.sort();
+    if dirs.is_empty() {
+        bail!(
+            "--scenes {}: no folder in it holds an acceptable.json (one folder per task; `dallebot scene --completion fork --out DIR` writes one)",
+            dir.display()
+        );
+    }
+    dirs.into_iter().map(|d| task_at(&d)).collect()
+}
+
+fn task_at(dir: &Path) -> Result<Task> {
+    let initial = [
+        "rgb.png",
+        "initial.png",
+        "initial.jpg",
+        "initial.jpeg",
+        "initial.webp",
+    ]
+    .iter()
+    .map(|n| dir.join(n))
+    .find(|p| p.is_file())
+    .with_context(|| {
+        format!(
+            "{}: no initial image (rgb.png or initial.png, .jpg, .jpeg, .webp)",
+            dir.display()
+        )
+    })?;
+    let file = dallebot_operators::complete::read(&dir.join("acceptable.json"))?.file;
+    Ok(Task {
+        name: dir
+            .file_name()
+            .map_or(String::new(), |n| n.to_string_lossy().into_owned()),
+        dir: dir.to_owned(),
+        initial,
+        object: file.object,
+    })
+}
+
+/// Writes the tasks of `users` synthetic diners, each object of the setting missing in
+/// turn, under `dir`.
+fn synthetic_tasks(users: u64, dir: &Path) -> Result<Vec<Task>> {
+    if users == 0 {
+        bail!("--users: at least 1");
+    }
+    let mut tasks = Vec::new();
+    for user in 1..=users {
+        for (k, class) in dallebot_scene::setting::CLASSES.iter().enumerate() {
+            let d = dir.join(format!("diner-{user:02}-{class}"));
+            let task = super::figures::completion_of(user, k);
+            dallebot_operators::complete::write_task(&d, &task)?;
+            tasks.push(task_at(&d)?);
+        }
+    }
+    Ok(tasks)
+}
+
+/// Table II as text: per method a row of this run's medians and one of the paper's.
+fn table_text(cells: &[Cell], tasks: usize) -> String {
+    let objects = ["fork", "plate", "spoon", "knife"];
+    let mut out = format!(
+        "Table II: error from the closest acceptable pose, cm / degrees, median over {tasks} tasks' runs\n{:<22}",
+        "method"
+    );
+    for o in objects {
+        out.push_str(&format!("{o:>18}"));
+    }
+    out.push('\n');
+    let mut methods: Vec<&str> = Vec::new();
+    for c in cells {
+        if !methods.contains(&c.method.as_str()) {
+            methods.push(&c.method);
+        }
+    }
+    let deg = |d: Option<f64>| d.map_or("-".to_owned(), |d| format!("{d:.2}"));
+    for m in methods {
+        out.push_str(&format!("{m:<22}"));
+        for o in objects {
+            let cell = cells.iter().find(|c| c.method == m && c.object == o);
+            let text = match cell {
+                Some(c) => {
+                    let failed = match c.failed {
+                        0 => String::new(),
+                        f => format!(" ({f} of {} failed)", c.runs),
+                    };
+                    match c.position_cm {
+                        Some(p) => format!("{p:.2} / {}{failed}", deg(c.orientation_deg)),
+                        None => format!("none{failed}"),
+                    }
+                }
+                None => "not run".to_owned(),
+            };
+            out.push_str(&format!("{text:>18}"));
+        }
+        out.push('\n');
+        if let Some((_, paper)) = PAPER_TABLE_II.iter().find(|(pm, _)| *pm == m) {
+            out.push_str(&format!("{:<22}", "  paper"));
+            for o in objects {
+                let text = paper
+                    .iter()
+                    .find(|(po, ..)| *po == o)
+                    .map_or(String::new(), |(_, cm, d)| format!("{cm:.2} / {}", deg(*d)));
+                out.push_str(&format!("{text:>18}"));
+            }
+            out.push('\n');
+        }
+    }
+    out
+}
