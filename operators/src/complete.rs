@@ -75,6 +75,8 @@ pub enum CompleteError {
     },
     #[error("projecting onto the table: {0}")]
     Project(String),
+    #[error("no acceptable poses to compare with")]
+    NoPoses,
 }
 
 /// Reads and checks `acceptable.json` and the photos and masks it lists.
@@ -256,11 +258,7 @@ pub fn error(
             best = Some(e);
         }
     }
-    // `read` refuses files without poses.
-    best.ok_or_else(|| CompleteError::Invalid {
-        path: String::new(),
-        reason: "no acceptable poses".into(),
-    })
+    best.ok_or(CompleteError::NoPoses)
 }
 
 /// The median of `xs` (the mean of the middle two for an even count); `None` when empty.

@@ -1049,6 +1049,51 @@ mod tests {
         }
     }
 
+    /// Kept cutlery conditions the setting: a fork kept right of the plate makes it a
+    /// left-handed one (the knife goes left); with the plate missing, it goes between the
+    /// kept fork and knife; a knife goes between the plate and a kept spoon.
+    #[test]
+    fn kept_cutlery_says_the_hand_and_the_plates_place() {
+        let initial = RgbImage::from_pixel(700, 700, image::Rgb([150, 110, 70]));
+        let table = Mask::from_box(0, 0, 700, 700, |_, _| true);
+        let mask = inpaint_mask(700, 700, &table, &[], &MaskParams::default());
+        let bar = |u: u32, v: u32| Mask::from_box(u, v, 24, 220, |_, _| true);
+        let disc = |cu: f64, cv: f64, r: f64| {
+            Mask::from_box(0, 0, 700, 700, |u, v| {
+                (u as f64 + 0.5 - cu).hypot(v as f64 + 0.5 - cv) <= r
+            })
+        };
+        let spot = |spots: &[Spot], c: Class| *spots.iter().find(|s| s.class == c).unwrap();
+        let plate = disc(300.0, 400.0, 150.0);
+        let (fork_right, knife_left) = (bar(500, 290), bar(80, 290));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..10 {
+            // A kept fork right of a kept plate: the knife goes left of it.
+            let kept = [(Class::Plate, &plate), (Class::Fork, &fork_right)];
+            let req = request(&initial, &mask, &[Class::Knife], &kept);
+            let size = |c: Class| size_px(c, req.metres_per_pixel);
+            let (name, spots) = arrange(&req, &size, &mut rng);
+            assert!(name.contains("left-handed"), "{name}");
+            assert!(spot(&spots, Class::Knife).u < 300.0 - 150.0, "{spots:?}");
+            // Fork and knife kept, the plate missing: between them, at their height.
+            let kept = [(Class::Fork, &fork_right), (Class::Knife, &knife_left)];
+            let req = request(&initial, &mask, &[Class::Plate], &kept);
+            let (_, spots) = arrange(&req, &size, &mut rng);
+            let p = spot(&spots, Class::Plate);
+            let middle = (80.0 + 24.0 + 500.0) / 2.0;
+            assert!((p.u - middle).abs() < 30.0, "{spots:?}");
+            assert!((p.v - 400.0).abs() < 30.0, "{spots:?}");
+        }
+        // A right-handed plate with the spoon kept outside: the knife between them.
+        let spoon = bar(545, 290);
+        let kept = [(Class::Plate, &plate), (Class::Spoon, &spoon)];
+        let req = request(&initial, &mask, &[Class::Knife], &kept);
+        let size = |c: Class| size_px(c, req.metres_per_pixel);
+        let (_, spots) = arrange(&req, &size, &mut rng);
+        let k = spot(&spots, Class::Knife);
+        assert!(k.u > 450.0 && k.u < 545.0, "{spots:?}");
+    }
+
     #[test]
     fn a_desk_of_big_instances_stays_on_the_table_with_room_between() {
         let initial = RgbImage::from_pixel(700, 700, image::Rgb([150, 110, 70]));

@@ -36,9 +36,21 @@ impl Footprint {
             + self.half_width * (b.0 * d.0 + b.1 * d.1).abs()
     }
 
-    /// The footprint of a mask: centroid, principal angle, half extents containing every pixel.
+    /// The footprint of a mask: centroid, principal angle, half extents containing every
+    /// pixel. A round mask's principal angle is noise, and its square turned by it sticks out
+    /// sideways (by 40 % at 45 degrees) between upright neighbours: its square is upright.
     pub fn of(mask: &Mask) -> Footprint {
         let (angle, _, _) = mask.principal_axes();
+        let f = Footprint::at_angle(mask, angle);
+        if f.round() {
+            Footprint::at_angle(mask, 0.0)
+        } else {
+            f
+        }
+    }
+
+    /// The rectangle at `angle` about the mask's centroid that contains every pixel.
+    fn at_angle(mask: &Mask, angle: f64) -> Footprint {
         let (cu, cv) = mask.centroid();
         let (s, c) = angle.sin_cos();
         let (mut l, mut w) = (0f64, 0f64);
@@ -54,6 +66,29 @@ impl Footprint {
             angle,
             half_length: l + 0.71,
             half_width: w + 0.71,
+        }
+    }
+
+    /// Whether the footprint is about as wide as it is long (a plate, a fruit): the square
+    /// around a disc, which no turn changes.
+    pub fn round(&self) -> bool {
+        let (a, b) = (self.half_length, self.half_width);
+        a.min(b) >= 0.9 * a.max(b)
+    }
+
+    /// The footprint moved as `t` says: its centroid to the goal, turned by the rotation.
+    /// A round one keeps its angle: turned, its square would claim more of the table than
+    /// the object does (half as much again at 45 degrees), for no change.
+    pub fn moved(&self, t: &crate::pose::Transform) -> Footprint {
+        Footprint {
+            x: t.goal_x,
+            y: t.goal_y,
+            angle: if self.round() {
+                self.angle
+            } else {
+                self.angle + t.rotation
+            },
+            ..*self
         }
     }
 
@@ -118,17 +153,18 @@ pub enum LayoutError {
         have_w: f64,
         have_h: f64,
     },
+    #[error(
+        "the table's free area ({width:.0} x {height:.0} px) has no place where every object lies without touching another: make room on the table, or lower layout.gap"
+    )]
+    TableFull { width: f64, height: f64 },
 }
 
 impl LayoutError {
     /// No room left anywhere on the table (`bounds`) for what must go there.
     fn table_full(bounds: Bounds) -> LayoutError {
-        let (w, h) = (bounds.2 - bounds.0, bounds.3 - bounds.1);
-        LayoutError::DoesNotFit {
-            need_w: w,
-            need_h: h,
-            have_w: w,
-            have_h: h,
+        LayoutError::TableFull {
+            width: bounds.2 - bounds.0,
+            height: bounds.3 - bounds.1,
         }
     }
 }
@@ -380,9 +416,10 @@ pub fn geometric(
 }
 
 /// Geometric, completing a partial arrangement (paper Section IV-C): each movable object on
-/// the line through the centroids of the two fixed objects nearest each other, as close to
-/// a fixed object as it can lie without touching one, turned as the fixed object nearest to
-/// it. Fewer than two fixed objects: [`geometric`].
+/// the line through the centroids of two fixed objects, as close to a fixed object as it can
+/// lie without touching one, turned as the fixed object nearest to it. The pair nearest each
+/// other gives the line; when the object fits nowhere on it (on the table, touching
+/// nothing), the next pair's line is tried. Fewer than two fixed objects: [`geometric`].
 pub fn geometric_completion(
     objects: &[Footprint],
     fixed: &[bool],
@@ -390,8 +427,10 @@ pub fn geometric_completion(
     bounds: Bounds,
 ) -> Result<Vec<Footprint>, LayoutError> {
     let anchors: Vec<usize> = (0..objects.len()).filter(|&k| fixed[k]).collect();
-    let centre_distance = |a: &Footprint, b: &Footprint| (a.x - b.x).hypot(a.y - b.y);
-    let Some((a, b)) = anchors
+    if anchors.len() < 2 {
+        return geometric(objects, fixed, gap, bounds);
+    }
+    let mut pairs: Vec<(usize, usize)> = anchors
         .iter()
         .flat_map(|&i| {
             anchors
@@ -399,59 +438,72 @@ pub fn geometric_completion(
                 .filter(move |&&j| j > i)
                 .map(move |&j| (i, j))
         })
-        .min_by(|p, q| {
-            let d = |(i, j): (usize, usize)| centre_distance(&objects[i], &objects[j]);
-            d(*p).total_cmp(&d(*q))
-        })
-    else {
-        return geometric(objects, fixed, gap, bounds);
-    };
-    let (oa, ob) = (objects[a], objects[b]);
-    let length = centre_distance(&oa, &ob).max(1e-9);
-    let dir = ((ob.x - oa.x) / length, (ob.y - oa.y) / length);
-    let reach = (bounds.2 - bounds.0).hypot(bounds.3 - bounds.1);
+        .collect();
+    let d = |&(i, j): &(usize, usize)| centre_distance(&objects[i], &objects[j]);
+    pairs.sort_by(|p, q| d(p).total_cmp(&d(q)));
     let mut out = objects.to_vec();
     let mut placed = anchors.clone();
     for k in (0..objects.len()).filter(|&k| !fixed[k]) {
-        let mut best: Option<(f64, Footprint)> = None;
-        // Every pixel of the line across the table.
-        for step in 0..=(2.0 * reach) as usize {
-            let t = step as f64 - reach;
-            let (x, y) = (oa.x + dir.0 * t, oa.y + dir.1 * t);
-            let nearest = anchors
-                .iter()
-                .map(|&i| objects[i])
-                .min_by(|p, q| {
-                    let d = |f: &Footprint| (f.x - x).hypot(f.y - y);
-                    d(p).total_cmp(&d(q))
-                })
-                .expect("two anchors at least");
-            let cand = Footprint {
-                x,
-                y,
-                angle: nearest.angle,
-                ..objects[k]
-            };
-            let (ex, ey) = cand.extent();
-            let inside = x - ex >= bounds.0
-                && x + ex <= bounds.2
-                && y - ey >= bounds.1
-                && y + ey <= bounds.3;
-            let free = placed
-                .iter()
-                .all(|&p| penetration(&out[p], &cand, gap).is_none());
-            let d = centre_distance(&cand, &nearest);
-            if inside && free && best.is_none_or(|(b, _)| d < b) {
-                best = Some((d, cand));
-            }
-        }
-        let Some((_, f)) = best else {
-            return Err(LayoutError::table_full(bounds));
-        };
-        out[k] = f;
+        let on_some_line = pairs.iter().find_map(|&(a, b)| {
+            let line = (objects[a], objects[b]);
+            closest_on_line(&out, &placed, &anchors, k, line, gap, bounds)
+        });
+        out[k] = on_some_line.ok_or(LayoutError::table_full(bounds))?;
         placed.push(k);
     }
     Ok(out)
+}
+
+fn centre_distance(a: &Footprint, b: &Footprint) -> f64 {
+    (a.x - b.x).hypot(a.y - b.y)
+}
+
+/// Object `k` of `out` on the line through `line`'s two centroids, turned as the anchor
+/// nearest it, at the point nearest that anchor where it lies on the table touching none of
+/// `placed`; `None` when there is no such point.
+fn closest_on_line(
+    out: &[Footprint],
+    placed: &[usize],
+    anchors: &[usize],
+    k: usize,
+    (oa, ob): (Footprint, Footprint),
+    gap: f64,
+    bounds: Bounds,
+) -> Option<Footprint> {
+    let length = centre_distance(&oa, &ob).max(1e-9);
+    let dir = ((ob.x - oa.x) / length, (ob.y - oa.y) / length);
+    let reach = (bounds.2 - bounds.0).hypot(bounds.3 - bounds.1);
+    let mut best: Option<(f64, Footprint)> = None;
+    // Every pixel of the line across the table.
+    for step in 0..=(2.0 * reach) as usize {
+        let t = step as f64 - reach;
+        let (x, y) = (oa.x + dir.0 * t, oa.y + dir.1 * t);
+        let nearest = anchors
+            .iter()
+            .map(|&i| out[i])
+            .min_by(|p, q| {
+                let d = |f: &Footprint| (f.x - x).hypot(f.y - y);
+                d(p).total_cmp(&d(q))
+            })
+            .expect("two anchors at least");
+        let cand = Footprint {
+            x,
+            y,
+            angle: nearest.angle,
+            ..out[k]
+        };
+        let (ex, ey) = cand.extent();
+        let inside =
+            x - ex >= bounds.0 && x + ex <= bounds.2 && y - ey >= bounds.1 && y + ey <= bounds.3;
+        let free = placed
+            .iter()
+            .all(|&p| penetration(&out[p], &cand, gap).is_none());
+        let d = centre_distance(&cand, &nearest);
+        if inside && free && best.is_none_or(|(b, _)| d < b) {
+            best = Some((d, cand));
+        }
+    }
+    best.map(|(_, f)| f)
 }
 
 #[cfg(test)]
@@ -517,7 +569,7 @@ mod tests {
                         }
                     }
                 }
-                Err(LayoutError::DoesNotFit { .. }) => {}
+                Err(LayoutError::DoesNotFit { .. } | LayoutError::TableFull { .. }) => {}
             }
         }
     }
@@ -585,6 +637,46 @@ mod tests {
     /// A knife and a spoon side by side to the right of a plate, the fork missing: it goes
     /// on the knife-spoon line, touching neither, upright as they are.
     #[test]
+    fn a_round_masks_footprint_is_an_upright_square() {
+        let disc = Mask::from_box(0, 0, 300, 300, |u, v| {
+            (u as f64 - 150.0).hypot(v as f64 - 140.0) <= 100.0
+        });
+        let f = Footprint::of(&disc);
+        assert_eq!(f.angle, 0.0);
+        let (ex, ey) = f.extent();
+        assert!(
+            (ex - 101.0).abs() < 1.5 && (ey - 101.0).abs() < 1.5,
+            "{f:?}"
+        );
+        let bar = Mask::from_box(0, 0, 300, 300, |u, v| {
+            (100..200).contains(&u) && (130..150).contains(&v)
+        });
+        let f = Footprint::of(&bar);
+        assert!(!f.round());
+        assert!(
+            (f.half_length - 50.7).abs() < 1.0 && (f.half_width - 10.7).abs() < 1.0,
+            "{f:?}"
+        );
+    }
+
+    #[test]
+    fn a_moved_footprint_turns_unless_it_is_round() {
+        let t = crate::pose::Transform {
+            goal_x: 100.0,
+            goal_y: 50.0,
+            rotation: 0.7,
+            scale: 1.0,
+            fit: 1.0,
+            loss: 0.0,
+        };
+        let knife = fp(0.0, 0.0, 0.2, 100.0, 10.0).moved(&t);
+        assert_eq!((knife.x, knife.y, knife.angle), (100.0, 50.0, 0.2 + 0.7));
+        let plate = fp(0.0, 0.0, 0.2, 120.0, 118.0).moved(&t);
+        assert_eq!((plate.x, plate.y, plate.angle), (100.0, 50.0, 0.2));
+        assert_eq!((plate.half_length, plate.half_width), (120.0, 118.0));
+    }
+
+    #[test]
     fn geometric_completion_continues_the_row_of_the_nearest_pair() {
         let upright = FRAC_PI_2;
         let objects = vec![
@@ -608,6 +700,40 @@ mod tests {
         assert_eq!(
             geometric_completion(&objects, &one, 4.0, (0.0, 0.0, 700.0, 700.0)),
             geometric(&objects, &one, 4.0, (0.0, 0.0, 700.0, 700.0))
+        );
+    }
+
+    /// The nearest pair's line runs along the table's edge, where the plate does not fit:
+    /// the next pair's line takes it.
+    #[test]
+    fn geometric_completion_tries_the_next_pair_when_the_object_fits_nowhere_on_the_line() {
+        let upright = FRAC_PI_2;
+        let objects = vec![
+            // Knife and spoon near the bottom edge, a fork far up the left.
+            fp(420.0, 660.0, upright, 30.0, 8.0),
+            fp(450.0, 660.0, upright, 30.0, 12.0),
+            fp(100.0, 200.0, upright, 80.0, 10.0),
+            // The plate, lying elsewhere.
+            fp(300.0, 300.0, 0.0, 90.0, 90.0),
+        ];
+        let fixed = [true, true, true, false];
+        let bounds = (0.0, 0.0, 700.0, 700.0);
+        let out = geometric_completion(&objects, &fixed, 4.0, bounds).unwrap();
+        let plate = out[3];
+        // Not on the knife-spoon line (y = 660: it would leave the table) ...
+        assert!(plate.y + 90.0 <= 700.0, "{plate:?}");
+        // ... but on the knife-fork line, the next pair nearest each other.
+        let (a, b) = (objects[0], objects[2]);
+        let cross = (b.x - a.x) * (plate.y - a.y) - (b.y - a.y) * (plate.x - a.x);
+        assert!(cross.abs() / centre_distance(&a, &b) < 1.0, "{plate:?}");
+        assert_eq!(any_overlap(&out, 4.0 - 1e-9), None);
+        // A table too small for it anywhere is an error that says what to do.
+        let tiny = geometric_completion(&objects, &fixed, 4.0, (0.0, 0.0, 700.0, 170.0));
+        let e = tiny.unwrap_err().to_string();
+        assert!(
+            e.contains("no place where every object lies without touching")
+                && e.contains("layout.gap"),
+            "{e}"
         );
     }
 

@@ -199,15 +199,16 @@ fn synthetic_tasks(users: u64, dir: &Path) -> Result<Vec<Task>> {
     Ok(tasks)
 }
 
-/// Table II as text: per method a row of this run's medians and one of the paper's.
+/// Table II as text: per method a row of this run's medians and one of the paper's; a cell
+/// with failed runs is starred, and the failures are counted below.
 fn table_text(cells: &[Cell], tasks: usize) -> String {
     let objects = ["fork", "plate", "spoon", "knife"];
     let mut out = format!(
-        "Table II: error from the closest acceptable pose, cm / degrees, median over {tasks} tasks' runs\n{:<22}",
+        "Table II: error from the closest acceptable pose, cm / degrees, median over {tasks} tasks' runs\n{:<14}",
         "method"
     );
     for o in objects {
-        out.push_str(&format!("{o:>18}"));
+        out.push_str(&format!("{o:>16}"));
     }
     out.push('\n');
     let mut methods: Vec<&str> = Vec::new();
@@ -217,37 +218,46 @@ fn table_text(cells: &[Cell], tasks: usize) -> String {
         }
     }
     let deg = |d: Option<f64>| d.map_or("-".to_owned(), |d| format!("{d:.2}"));
+    let mut failures = Vec::new();
     for m in methods {
-        out.push_str(&format!("{m:<22}"));
+        out.push_str(&format!("{m:<14}"));
         for o in objects {
             let cell = cells.iter().find(|c| c.method == m && c.object == o);
             let text = match cell {
                 Some(c) => {
-                    let failed = match c.failed {
-                        0 => String::new(),
-                        f => format!(" ({f} of {} failed)", c.runs),
-                    };
+                    if c.failed > 0 {
+                        failures.push(format!("{m} {o} {} of {}", c.failed, c.runs));
+                    }
+                    let star = if c.failed > 0 { "*" } else { " " };
                     match c.position_cm {
-                        Some(p) => format!("{p:.2} / {}{failed}", deg(c.orientation_deg)),
-                        None => format!("none{failed}"),
+                        Some(p) => format!("{p:.2} / {}{star}", deg(c.orientation_deg)),
+                        None => format!("none{star}"),
                     }
                 }
-                None => "not run".to_owned(),
+                None => "not run ".to_owned(),
             };
-            out.push_str(&format!("{text:>18}"));
+            out.push_str(&format!("{text:>16}"));
         }
         out.push('\n');
         if let Some((_, paper)) = PAPER_TABLE_II.iter().find(|(pm, _)| *pm == m) {
-            out.push_str(&format!("{:<22}", "  paper"));
+            out.push_str(&format!("{:<14}", "  paper"));
             for o in objects {
                 let text = paper
                     .iter()
                     .find(|(po, ..)| *po == o)
-                    .map_or(String::new(), |(_, cm, d)| format!("{cm:.2} / {}", deg(*d)));
-                out.push_str(&format!("{text:>18}"));
+                    .map_or(String::new(), |(_, cm, d)| {
+                        format!("{cm:.2} / {} ", deg(*d))
+                    });
+                out.push_str(&format!("{text:>16}"));
             }
             out.push('\n');
         }
+    }
+    if !failures.is_empty() {
+        out.push_str(&format!(
+            "* runs that gave no pose, left out of the medians (why: table.json): {}\n",
+            failures.join(", ")
+        ));
     }
     out
 }

@@ -100,12 +100,7 @@ impl Operator for LayoutNode {
             .zip(&t.transforms)
             .zip(&fixed)
             .map(|((f, t), &fixed)| match t.filter(|_| !fixed) {
-                Some(t) => Footprint {
-                    x: t.goal_x,
-                    y: t.goal_y,
-                    angle: f.angle + t.rotation,
-                    ..*f
-                },
+                Some(t) => f.moved(&t),
                 None => *f,
             })
             .collect();
