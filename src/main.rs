@@ -5,7 +5,7 @@ mod commands;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use commands::{complete, dataflow, figures, models, plan, processes, recording, run};
+use commands::{complete, dataflow, figures, models, plan, processes, recording, run, study};
 use dallebot::diagnostic::Diagnostics;
 use std::process::ExitCode;
 
@@ -47,6 +47,8 @@ enum Command {
     Scene(figures::SceneArgs),
     /// Figures on synthetic scenes with ground truth (the README's figures).
     Eval(figures::EvalArgs),
+    /// The rating study (paper IV-B): serve the rating page, report Table I.
+    Study(study::StudyArgs),
     /// List the models and data files of the learned backends, each verified by sha256.
     Models(models::ModelsArgs),
     /// Print the JSON Schema of dataflow.yaml.
@@ -104,6 +106,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Scene(args) => done(figures::scene(args)),
         Command::Eval(args) => done(figures::eval(args)),
         Command::Models(args) => done(models::models(args)),
+        Command::Study(args) => done(study::study(args)),
         Command::Schema => {
             print!("{}", dallebot::descriptor::json_schema());
             Ok(ExitCode::SUCCESS)

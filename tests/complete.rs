@@ -130,13 +130,42 @@ fn eval_paper_makes_table_ii_and_makes_it_again_bit_for_bit() {
             "1",
             "--methods",
             "geometric,dall-e-bot",
+            "--initialisations",
+            "1",
+            "--rated",
+            "geometric,dall-e-bot",
             "--out",
             path_str(&out),
         ]);
         assert!(o.status.success(), "{}", stderr(&o));
-        (stdout(&o), std::fs::read(out.join("table.json")).unwrap())
+        // Table I's arrangements, by scene and method.
+        let mut arranged = std::collections::BTreeMap::new();
+        for scene in std::fs::read_dir(out.join("study")).unwrap() {
+            let scene = scene.unwrap().path();
+            for image in std::fs::read_dir(&scene).unwrap() {
+                let image = image.unwrap().path();
+                let name = image.strip_prefix(out.join("study")).unwrap().to_owned();
+                arranged.insert(name, std::fs::read(&image).unwrap());
+            }
+        }
+        let text = stdout(&o).replace(path_str(&out), "OUT");
+        let json = std::fs::read(out.join("table.json")).unwrap();
+        (text, json, arranged)
     };
-    let (text, json) = run("first");
+    let (text, json, arranged) = run("first");
+    let names: Vec<String> = arranged.keys().map(|p| p.display().to_string()).collect();
+    assert_eq!(
+        names,
+        [
+            "desk-1/dall-e-bot.png",
+            "desk-1/geometric.png",
+            "dining-1/dall-e-bot.png",
+            "dining-1/geometric.png",
+            "fruit-1/dall-e-bot.png",
+            "fruit-1/geometric.png"
+        ]
+    );
+    assert!(text.contains("Table I needs people's ratings"), "{text}");
     assert!(text.starts_with("Table II"), "{text}");
     for row in ["geometric", "dall-e-bot", "  paper"] {
         assert!(text.lines().any(|l| l.starts_with(row)), "{row}: {text}");
@@ -160,7 +189,11 @@ fn eval_paper_makes_table_ii_and_makes_it_again_bit_for_bit() {
         );
     }
     assert_eq!(report["runs"].as_array().unwrap().len(), 8);
-    let (again_text, again_json) = run("second");
+    let (again_text, again_json, again_arranged) = run("second");
     assert_eq!(again_text, text);
     assert!(again_json == json, "table.json differs between two runs");
+    assert!(
+        again_arranged == arranged,
+        "an arrangement's image differs between two runs"
+    );
 }

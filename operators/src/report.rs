@@ -553,6 +553,11 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     let path = dir.join("goal.png");
     std::fs::write(&path, p.selected.goal())
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    // The arrangement the arm left, as a picture of its own (the rating study shows it).
+    let path = dir.join("arranged.png");
+    let arranged = render_arrangement(&p.initial, &p.described, &executed_layout(p));
+    std::fs::write(&path, png(&arranged))
+        .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("summary.txt");
     std::fs::write(&path, summary(p))
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;

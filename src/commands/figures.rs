@@ -132,9 +132,24 @@ pub struct EvalArgs {
     /// another generator backend.
     #[arg(long = "set", value_name = "NODE.PARAM=VALUE")]
     set: Vec<String>,
-    /// paper: the folder for the tasks, each run's goal image and plan, and table.json.
+    /// paper: the folder for the tasks, each run's goal image and plan, the rating
+    /// experiment's arrangements (study/) and table.json.
     #[arg(long, value_name = "DIR", default_value = "paper")]
     out: PathBuf,
+    /// paper: initialisations of each of the rating experiment's scenes (dining, office,
+    /// fruit; 0 leaves the experiment out).
+    #[arg(long, default_value_t = 2)]
+    initialisations: u64,
+    /// paper: the methods of the rating experiment.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "rand-no-coll,geometric,nf,ar,dall-e-bot"
+    )]
+    rated: Vec<String>,
+    /// paper: the rating study's database (`dallebot study serve`), for Table I.
+    #[arg(long, value_name = "FILE")]
+    ratings: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -159,6 +174,9 @@ pub fn eval(args: EvalArgs) -> Result<()> {
                 set: args.set,
                 out: args.out,
                 json: args.json,
+                initialisations: args.initialisations,
+                rated: args.rated,
+                ratings: args.ratings,
             });
         }
         _ => {}

@@ -9,6 +9,7 @@ pub mod plan;
 pub mod processes;
 pub mod recording;
 pub mod run;
+pub mod study;
 
 use anyhow::Result;
 use dallebot::dataflow::{Dataflow, Override};

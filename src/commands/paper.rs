@@ -22,6 +22,11 @@ pub struct Paper {
     /// Where tasks and runs are written.
     pub out: PathBuf,
     pub json: bool,
+    /// Initialisations of each of the rating experiment's scenes, and its methods.
+    pub initialisations: u64,
+    pub rated: Vec<String>,
+    /// The rating study's database, for Table I.
+    pub ratings: Option<PathBuf>,
 }
 
 /// One method's run on one task.
@@ -40,6 +45,18 @@ pub struct Run {
 pub struct PaperReport {
     pub runs: Vec<Run>,
     pub table: Vec<Cell>,
+    /// The rating experiment's arrangements (`study/SCENE/METHOD.png`).
+    pub arranged: Vec<Arranged>,
+    /// Table I, from the ratings when given.
+    pub table_i: Option<dallebot_study::table::TableI>,
+}
+
+/// One method's arrangement of one scene of the rating experiment, as the arm left it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Arranged {
+    pub scene: String,
+    pub method: String,
+    pub failure: Option<String>,
 }
 
 /// A task: its name, its folder, the initial image found there and the missing object.
@@ -55,19 +72,15 @@ pub fn eval_paper(p: Paper) -> Result<()> {
         bail!("--methods: name at least one, e.g. dall-e-bot,geometric,rand-no-coll");
     }
     std::fs::create_dir_all(&p.out).with_context(|| format!("--out {}", p.out.display()))?;
-    let tasks = match &p.scenes {
-        Some(dir) => tasks_in(dir)?,
-        None => synthetic_tasks(p.users, &p.out.join("tasks"))?,
-    };
-    let total = tasks.len() * p.methods.len();
-    let mut runs = Vec::new();
-    for t in &tasks {
-        for method in &p.methods {
-            let run = run_one(t, method, &p)?;
-            eprintln!("[{}/{total}] {}", runs.len() + 1, describe_run(&run));
-            runs.push(run);
+    let (tasks, runs) = completion_experiment(&p)?;
+    let arranged = rating_material(&p)?;
+    let table_i = match &p.ratings {
+        Some(db) => {
+            let ratings = dallebot_study::store::Store::open(db)?.ratings()?;
+            Some(dallebot_study::table::table(&ratings))
         }
-    }
+        None => None,
+    };
     let triples: Vec<_> = runs
         .iter()
         .map(|r| {
@@ -78,16 +91,126 @@ pub fn eval_paper(p: Paper) -> Result<()> {
     let report = PaperReport {
         table: table(&triples),
         runs,
+        arranged,
+        table_i,
     };
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(p.out.join("table.json"), &json)?;
     if p.json {
         println!("{json}");
     } else {
-        print!("{}", table_text(&report.table, tasks.len()));
+        print!("{}", table_text(&report.table, tasks));
+        print!("{}", rating_text(&report, &p.out));
     }
     eprintln!("wrote {}/table.json", p.out.display());
     Ok(())
+}
+
+/// Table II's runs: every method on every task; how many tasks there were.
+fn completion_experiment(p: &Paper) -> Result<(usize, Vec<Run>)> {
+    let tasks = match &p.scenes {
+        Some(dir) => tasks_in(dir)?,
+        None => synthetic_tasks(p.users, &p.out.join("tasks"))?,
+    };
+    let total = tasks.len() * p.methods.len();
+    let mut runs = Vec::new();
+    for t in &tasks {
+        for method in &p.methods {
+            let run = run_one(t, method, p)?;
+            eprintln!("[{}/{total}] {}", runs.len() + 1, describe_run(&run));
+            runs.push(run);
+        }
+    }
+    Ok((tasks.len(), runs))
+}
+
+/// The rating experiment's scenes (Table I): the paper's dining, office and fruit scenes on
+/// the synthetic camera, each method run on the simulated arm, the arrangement it left
+/// written to `study/KIND-I/METHOD.png` for `dallebot study serve`.
+fn rating_material(p: &Paper) -> Result<Vec<Arranged>> {
+    let mut out = Vec::new();
+    let total = 3 * p.initialisations as usize * p.rated.len();
+    for kind in ["dining", "desk", "fruit"] {
+        for i in 1..=p.initialisations {
+            let scene = format!("{kind}-{i}");
+            for method in &p.rated {
+                let a = arrange(p, kind, i, &scene, method)?;
+                match &a.failure {
+                    None => eprintln!("[{}/{total}] {scene}: {method} arranged", out.len() + 1),
+                    Some(f) => {
+                        eprintln!("[{}/{total}] {scene}: {method} failed: {f}", out.len() + 1)
+                    }
+                }
+                out.push(a);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One rating run; a failed run is a result, a file that cannot be written an error.
+fn arrange(p: &Paper, kind: &str, seed: u64, scene: &str, method: &str) -> Result<Arranged> {
+    let run_dir = p.out.join("runs").join("rating").join(scene).join(method);
+    let text = |d: &Path| d.to_str().map(str::to_owned).context("--out: not UTF-8");
+    let mut set = vec![
+        format!("camera.kind={kind}"),
+        format!("camera.seed={seed}"),
+        format!("layout.mode={method}"),
+        format!("report.out={}", text(&run_dir)?),
+    ];
+    set.extend(p.set.iter().cloned());
+    let failure = super::plan::pipeline(&set, None, false)
+        .err()
+        .map(|e| format!("{e:#}"));
+    let _ = std::fs::remove_file(run_dir.join("report.html"));
+    if failure.is_none() {
+        let to = p.out.join("study").join(scene);
+        std::fs::create_dir_all(&to)?;
+        std::fs::copy(
+            run_dir.join("arranged.png"),
+            to.join(format!("{method}.png")),
+        )
+        .with_context(|| format!("copying {scene}'s {method} arrangement"))?;
+    }
+    Ok(Arranged {
+        scene: scene.to_owned(),
+        method: method.to_owned(),
+        failure,
+    })
+}
+
+/// What the rating experiment produced, and Table I when there are ratings.
+fn rating_text(r: &PaperReport, out: &Path) -> String {
+    let failed: Vec<String> = r
+        .arranged
+        .iter()
+        .filter(|a| a.failure.is_some())
+        .map(|a| format!("{} {}", a.scene, a.method))
+        .collect();
+    let mut s = String::new();
+    if !r.arranged.is_empty() {
+        s.push_str(&format!(
+            "\nTable I's arrangements: {} in {}/study/",
+            r.arranged.len() - failed.len(),
+            out.display()
+        ));
+        if !failed.is_empty() {
+            s.push_str(&format!(
+                " (failed, why in table.json: {})",
+                failed.join(", ")
+            ));
+        }
+        s.push('\n');
+    }
+    match &r.table_i {
+        Some(t) => s.push_str(&dallebot_study::table::text(t)),
+        None if !r.arranged.is_empty() => s.push_str(&format!(
+            "Table I needs people's ratings: dallebot study serve --scenes {}/study, then eval paper --ratings study.sqlite (or dallebot study report)\n",
+            out.display()
+        )),
+        None => {}
+    }
+    s
 }
 
 fn describe_run(r: &Run) -> String {

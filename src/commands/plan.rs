@@ -105,11 +105,18 @@ pub(super) fn embedded(args: &PlanArgs, extra: &[String], collect: bool) -> Resu
     }
     all.extend(extra.iter().cloned());
     all.extend(args.set.iter().cloned());
+    pipeline(&all, args.record.as_deref(), collect)
+        .with_context(|| format!("planning for {}", args.initial.display()))
+}
+
+/// Runs the embedded pipeline with `set` overrides, recording to `record` when given;
+/// `collect` keeps every message in the report.
+pub(super) fn pipeline(set: &[String], record: Option<&Path>, collect: bool) -> Result<RunReport> {
     let mut df = Dataflow::from_text(
         "dataflow.yaml (embedded)",
         dallebot::PIPELINE,
         &dallebot::registry(),
-        &overrides(&all)?,
+        &overrides(set)?,
     )?;
     df.name = "dallebot-plan".into();
     let options = RunOptions {
@@ -119,11 +126,9 @@ pub(super) fn embedded(args: &PlanArgs, extra: &[String], collect: bool) -> Resu
         collect,
         ..RunOptions::default()
     };
-    let report = dallebot::run_maybe_recorded(&df, args.record.as_deref(), |tap| {
+    Ok(dallebot::run_maybe_recorded(&df, record, |tap| {
         executor::run(&df, options, tap)
-    })
-    .with_context(|| format!("planning for {}", args.initial.display()))?;
-    Ok(report)
+    })?)
 }
 
 /// The `--set` overrides that point the embedded pipeline at a user's files.
