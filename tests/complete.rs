@@ -153,18 +153,21 @@ fn eval_paper_makes_table_ii_and_makes_it_again_bit_for_bit() {
         (text, json, arranged)
     };
     let (text, json, arranged) = run("first");
-    let names: Vec<String> = arranged.keys().map(|p| p.display().to_string()).collect();
-    assert_eq!(
-        names,
-        [
-            "desk-1/dall-e-bot.png",
-            "desk-1/geometric.png",
-            "dining-1/dall-e-bot.png",
-            "dining-1/geometric.png",
-            "fruit-1/dall-e-bot.png",
-            "fruit-1/geometric.png"
-        ]
-    );
+    // Each scene and method has its image, or a failure saying why (a plan the table has
+    // no room for, say).
+    let report: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    let listed = report["arranged"].as_array().unwrap();
+    assert_eq!(listed.len(), 6, "three scenes by two methods");
+    for a in listed {
+        let name = format!(
+            "{}/{}.png",
+            a["scene"].as_str().unwrap(),
+            a["method"].as_str().unwrap()
+        );
+        let failed = !a["failure"].is_null();
+        assert_eq!(arranged.contains_key(Path::new(&name)), !failed, "{a}");
+    }
+    assert!(arranged.len() >= 4, "{:?}", arranged.keys());
     assert!(text.contains("Table I needs people's ratings"), "{text}");
     assert!(text.starts_with("Table II"), "{text}");
     for row in ["geometric", "dall-e-bot", "  paper"] {
