@@ -71,6 +71,12 @@ pub fn eval_paper(p: Paper) -> Result<()> {
     if p.methods.is_empty() {
         bail!("--methods: name at least one, e.g. dall-e-bot,geometric,rand-no-coll");
     }
+    if let Some(db) = p.ratings.as_deref().filter(|db| !db.is_file()) {
+        bail!(
+            "--ratings {}: no such ratings database; `dallebot study serve` writes one",
+            db.display()
+        );
+    }
     std::fs::create_dir_all(&p.out).with_context(|| format!("--out {}", p.out.display()))?;
     let (tasks, runs) = completion_experiment(&p)?;
     let arranged = rating_material(&p)?;
