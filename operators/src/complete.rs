@@ -210,9 +210,6 @@ pub struct PoseError {
 const MIN_FIT: f64 = 0.6;
 /// ... at about its own size (the same object under the same camera).
 const MAX_SCALE_OFF: f64 = 0.15;
-/// Masks whose spread across their principal axis is at least this fraction of the spread
-/// along it look the same at every turn.
-const ROUND: f64 = 0.85;
 
 /// The error of `predicted` against the closest of `acceptable` (by position, then
 /// orientation), the object being `mask` in `initial` (which `predicted` moves rigidly).
@@ -224,8 +221,8 @@ pub fn error(
     names: &[PoseFiles],
     projector: &Projector,
 ) -> Result<PoseError, CompleteError> {
-    let (_, along, across) = mask.principal_axes();
-    let round = across >= ROUND * along;
+    // What layout takes for round (a plate) looks the same at every turn.
+    let round = crate::layout::Footprint::of(mask).round();
     let on_table = |(u, v): (f64, f64)| {
         projector
             .to_base(u, v)

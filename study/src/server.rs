@@ -28,6 +28,16 @@ struct Study {
     store: Mutex<Store>,
 }
 
+impl Study {
+    /// The store, also after a handler panicked holding it: its transaction was rolled back
+    /// when dropped, so the connection is as consistent as before.
+    fn store(&self) -> std::sync::MutexGuard<'_, Store> {
+        self.store
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
     #[error(transparent)]
@@ -145,11 +155,7 @@ async fn start(State(s): State<Arc<Study>>) -> Result<Redirect, Refused> {
         )
     })?;
     let id: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
-    s.store
-        .lock()
-        .expect("store")
-        .add_rater(&id, &now())
-        .map_err(stored)?;
+    s.store().add_rater(&id, &now()).map_err(stored)?;
     Ok(Redirect::to(&format!("/rate/{id}")))
 }
 
@@ -163,7 +169,7 @@ fn known_rater(s: &Study, rater: &str) -> Result<(), Refused> {
     if !well_formed {
         return Err(unknown());
     }
-    match s.store.lock().expect("store").has_rater(rater) {
+    match s.store().has_rater(rater) {
         Ok(true) => Ok(()),
         Ok(false) => Err(unknown()),
         Err(e) => Err(stored(e)),
@@ -172,12 +178,7 @@ fn known_rater(s: &Study, rater: &str) -> Result<(), Refused> {
 
 /// The rater's next image not yet rated, in their own order, and how many they rated.
 fn next(s: &Study, rater: &str) -> Result<(Option<usize>, usize), Refused> {
-    let rated = s
-        .store
-        .lock()
-        .expect("store")
-        .rated(rater)
-        .map_err(stored)?;
+    let rated = s.store().rated(rater).map_err(stored)?;
     let done = |k: &usize| {
         let i = &s.items[*k];
         rated
@@ -237,7 +238,7 @@ async fn rate(
         at: now(),
     };
     // Committed before the redirect: what the page was told is stored, is.
-    s.store.lock().expect("store").rate(&r).map_err(stored)?;
+    s.store().rate(&r).map_err(stored)?;
     Ok(Redirect::to(&format!("/rate/{rater}")))
 }
 
