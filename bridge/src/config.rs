@@ -92,6 +92,23 @@ impl Config {
         PANDA.scaled(self.limit_fraction)
     }
 
+    /// The longest a stop from any motion the plans make can take, seconds: per axis, the
+    /// acceleration ramped down and up again at the jerk limit, and the speed taken off at
+    /// the acceleration limit (v/a + 2a/j).
+    pub fn braking_time(&self) -> f64 {
+        let limits = self.limits().per_axis();
+        (0..4)
+            .map(|i| {
+                let (v, a, j) = (
+                    limits.max_velocity[i],
+                    limits.max_acceleration[i],
+                    limits.max_jerk[i],
+                );
+                v / a + 2.0 * a / j
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// Checks that the settings make sense together.
     pub fn check(&self) -> Result<(), ConfigError> {
         self.check_numbers()?;

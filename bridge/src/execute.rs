@@ -5,7 +5,7 @@
 
 use crate::config::Config;
 use crate::limits::CYCLE;
-use crate::motion::{Event, EventKind, MotionGenerator, StopReason};
+use crate::motion::{Event, EventKind, Handles, MotionGenerator, StopReason, TrajectorySample};
 use crate::plan::{self, Rejection, ValidPlan};
 use crate::robot::Arm;
 use crate::stats::LoopSummary;
@@ -71,6 +71,9 @@ pub struct Outcome {
     /// Motion time, seconds (control cycles).
     pub duration: f64,
     pub stats: LoopSummary,
+    /// Trajectory samples the observer's thread did not take in time (it fell minutes
+    /// behind): the recorded trajectory has gaps.
+    pub samples_dropped: u64,
 }
 
 impl Outcome {
@@ -83,6 +86,7 @@ impl Outcome {
             events: Vec::new(),
             duration: 0.0,
             stats: LoopSummary::default(),
+            samples_dropped: 0,
         }
     }
 
@@ -91,11 +95,38 @@ impl Outcome {
     }
 }
 
+/// What the execution tells an observer while the arm moves, in the order it happened.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Observed {
+    Event(Event),
+    Sample(TrajectorySample),
+    /// The robot reported an error during `step`; recovery follows.
+    Fault {
+        step: usize,
+        error: String,
+    },
+    /// The robot recovered; the interrupted step is retried slowly.
+    Recovered {
+        step: usize,
+    },
+}
+
 /// Validates and executes a plan on an arm.
 pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
+    execute_observed(plan, config, arm, &mut |_| {})
+}
+
+/// [`execute`], telling `observer` what happens while it happens (from a thread beside
+/// the control loop, never from the loop itself).
+pub fn execute_observed(
+    plan: Plan,
+    config: &Config,
+    arm: &mut dyn Arm,
+    observer: &mut (dyn FnMut(Observed) + Send),
+) -> Outcome {
     let steps = plan.steps.len();
     match plan::validate(plan, config) {
-        Ok(valid) => execute_valid(valid, config, arm),
+        Ok(valid) => execute_valid(valid, config, arm, observer),
         Err(rejection) => Outcome {
             abort: Some(Abort::Rejected(rejection)),
             ..Outcome::empty(steps)
@@ -103,8 +134,52 @@ pub fn execute(plan: Plan, config: &Config, arm: &mut dyn Arm) -> Outcome {
     }
 }
 
+/// How often the observer's thread empties the generator's rings during a motion.
+const DRAIN_PERIOD: std::time::Duration = std::time::Duration::from_millis(2);
+
+/// Runs one motion of `arm` while a thread beside it hands the generator's events and
+/// trajectory samples to `observer`; returns the motion's result and its events.
+fn control_observed(
+    arm: &mut dyn Arm,
+    generator: &mut MotionGenerator,
+    handles: &mut Handles,
+    observer: &mut (dyn FnMut(Observed) + Send),
+) -> (Result<(), crate::robot::RobotError>, Vec<Event>) {
+    let over = std::sync::atomic::AtomicBool::new(false);
+    let (events, trajectory) = (&mut handles.events, &mut handles.trajectory);
+    std::thread::scope(|s| {
+        let drain = s.spawn(|| {
+            let mut seen = Vec::new();
+            loop {
+                // Read the flag first: what the motion pushed before it ended is drained
+                // by the pass after.
+                let last = over.load(std::sync::atomic::Ordering::Acquire);
+                while let Ok(sample) = trajectory.pop() {
+                    observer(Observed::Sample(sample));
+                }
+                while let Ok(event) = events.pop() {
+                    observer(Observed::Event(event));
+                    seen.push(event);
+                }
+                if last {
+                    return seen;
+                }
+                std::thread::sleep(DRAIN_PERIOD);
+            }
+        });
+        let result = arm.control(generator);
+        over.store(true, std::sync::atomic::Ordering::Release);
+        (result, drain.join().expect("the observer's thread"))
+    })
+}
+
 /// Executes a plan that passed validation (with the same settings).
-pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Outcome {
+pub fn execute_valid(
+    valid: ValidPlan,
+    config: &Config,
+    arm: &mut dyn Arm,
+    observer: &mut (dyn FnMut(Observed) + Send),
+) -> Outcome {
     let mut outcome = Outcome::empty(valid.plan.steps.len());
     let all = waypoints::expand(&valid, config);
     let (mut generator, mut handles) =
@@ -113,8 +188,8 @@ pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Ou
     let mut progress = Progress::default();
     let mut stats = crate::stats::LoopStats::default();
     loop {
-        let result = arm.control(&mut generator);
-        while let Ok(event) = handles.events.pop() {
+        let (result, events) = control_observed(arm, &mut generator, &mut handles, observer);
+        for event in events {
             progress.apply(&event);
             outcome.events.push(event);
         }
@@ -136,6 +211,10 @@ pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Ou
             }
             Err(error) => {
                 let step = progress.step;
+                observer(Observed::Fault {
+                    step,
+                    error: error.to_string(),
+                });
                 if !outcome.recovered.is_empty() {
                     outcome.abort = Some(Abort::Robot {
                         step,
@@ -151,6 +230,7 @@ pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Ou
                     break;
                 }
                 outcome.recovered.push((step, error.to_string()));
+                observer(Observed::Recovered { step });
                 let released = progress.placed_step == Some(step);
                 generator.restart(released);
                 let held = generator.holding();
@@ -166,6 +246,7 @@ pub fn execute_valid(valid: ValidPlan, config: &Config, arm: &mut dyn Arm) -> Ou
             error: format!("{} motion events were lost", generator.events_dropped),
         });
     }
+    outcome.samples_dropped = generator.samples_dropped;
     outcome.steps_done = progress.done;
     outcome.duration = generator.cycles() as f64 * CYCLE;
     outcome.stats = stats.summary();

@@ -4,14 +4,16 @@
 //! simulated Panda every test runs on.
 //!
 //! Of the dallebot crates it depends only on `dallebot-types` (the plan.json schema it
-//! validates, `Plan`) and `dallebot-franka`, and must not depend on the dataflow runtime,
-//! the transports or the operators: it runs as a process of its own beside the arm, and
-//! nothing but a validated plan reaches it.
+//! validates, `Plan`), `dallebot-franka` and `dallebot-shm` (the host's shared memory, for
+//! its link with the dataflow's arm node, [`link`]), and must not depend on the dataflow
+//! runtime or the operators: it runs as a process of its own beside the arm, and nothing
+//! but a validated plan reaches it.
 
 pub mod config;
 pub mod execute;
 pub mod franka;
 pub mod limits;
+pub mod link;
 pub mod motion;
 pub mod otg;
 pub mod plan;

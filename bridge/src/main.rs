@@ -14,6 +14,8 @@ use dallebot_bridge::suction::{
 };
 use dallebot_bridge::trace;
 use dallebot_types::Plan;
+mod serve;
+
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -76,6 +78,32 @@ enum Command {
         /// trying out, never next to people.
         #[arg(long)]
         no_realtime: bool,
+    },
+    /// Executes the order of a dataflow's arm node on this host, which starts it (the
+    /// node's `bridge: process`): the plan comes over shared memory, and the arm brakes
+    /// when the dataflow's heartbeat stops.
+    Serve {
+        /// The link's shared-memory namespace, made by the node.
+        #[arg(long)]
+        link: String,
+        /// `sim` (the simulated Panda, paced by the wall clock) or `franka`.
+        #[arg(long, default_value = "sim")]
+        backend: String,
+        /// franka: the robot controller's address.
+        #[arg(long)]
+        address: Option<String>,
+        /// franka: `franka` or `serial:<device>`.
+        #[arg(long, default_value = "franka")]
+        suction: String,
+        #[arg(long)]
+        valve_protocol: Option<PathBuf>,
+        #[arg(long)]
+        cpu: Option<usize>,
+        #[arg(long)]
+        no_realtime: bool,
+        /// Appends what happens (JSON lines with wall-clock times) to this file.
+        #[arg(long)]
+        journal: Option<PathBuf>,
     },
 }
 
@@ -177,6 +205,27 @@ fn run() -> Result<ExitCode> {
             cpu,
             !no_realtime,
         ),
+        Command::Serve {
+            link,
+            backend,
+            address,
+            suction,
+            valve_protocol,
+            cpu,
+            no_realtime,
+            journal,
+        } => serve::serve(
+            &link,
+            &serve::Backend {
+                name: backend,
+                address,
+                suction,
+                valve_protocol,
+                cpu,
+                realtime: !no_realtime,
+            },
+            journal.as_deref(),
+        ),
     }
 }
 
@@ -229,6 +278,33 @@ fn franka(
             return Ok(ExitCode::from(1));
         }
     };
+    let mut arm = franka_arm(address, &config, suction, valve_protocol, enforce_realtime)?;
+    stop_on_ctrl_c(arm.stop.clone())?;
+    // Standalone, this process is the dataflow: it beats while it is alive and scheduled.
+    let counter = arm.heartbeat.clone();
+    std::thread::spawn(move || {
+        loop {
+            counter.fetch_add(1, Ordering::Release);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    // Realtime set-up last, on this thread only (libfranka runs the loop on the caller's
+    // thread): the suction and heartbeat threads keep normal priority.
+    for warning in dallebot_bridge::rt::prepare(80, cpu) {
+        eprintln!("warning: {warning}");
+    }
+    let outcome = execute_valid(valid, &config, &mut arm, &mut |_| {});
+    Ok(report(plan_path, &outcome, 0))
+}
+
+/// A Panda through libfranka with its suction device, connected.
+fn franka_arm(
+    address: &str,
+    config: &Config,
+    suction: &str,
+    valve_protocol: Option<&PathBuf>,
+    enforce_realtime: bool,
+) -> Result<FrankaArm> {
     let device: Box<dyn SuctionDevice> = if suction == "franka" {
         let gripper = dallebot_franka::VacuumGripper::connect(address)
             .with_context(|| format!("connecting to the vacuum gripper at {address}"))?;
@@ -247,23 +323,7 @@ fn franka(
     .context("starting the suction thread")?;
     let robot = dallebot_franka::Robot::connect(address, enforce_realtime)
         .with_context(|| format!("connecting to the Panda at {address}"))?;
-    let mut arm = FrankaArm::new(robot, config.tool_offset, suction).map_err(anyhow::Error::msg)?;
-    stop_on_ctrl_c(arm.stop.clone())?;
-    // Standalone, this process is the dataflow: it beats while it is alive and scheduled.
-    let counter = arm.heartbeat.clone();
-    std::thread::spawn(move || {
-        loop {
-            counter.fetch_add(1, Ordering::Release);
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    });
-    // Realtime set-up last, on this thread only (libfranka runs the loop on the caller's
-    // thread): the suction and heartbeat threads keep normal priority.
-    for warning in dallebot_bridge::rt::prepare(80, cpu) {
-        eprintln!("warning: {warning}");
-    }
-    let outcome = execute_valid(valid, &config, &mut arm);
-    Ok(report(plan_path, &outcome, 0))
+    FrankaArm::new(robot, config.tool_offset, suction).map_err(anyhow::Error::msg)
 }
 
 fn write_trace(path: &Path, samples: &[TraceSample], tool_offset: f64) -> std::io::Result<()> {

@@ -14,6 +14,14 @@ use serde::{Deserialize, Serialize};
 /// before; this bounds the work one call can do).
 const MAX_CATCH_UP: u32 = 20;
 
+/// The commanded trajectory is kept at one sample per this many cycles (100 Hz).
+pub const TRAJECTORY_DECIMATION: u64 = 10;
+
+/// Samples the trajectory ring holds: over ten minutes of motion at 100 Hz, so that a
+/// reader that drains it only after the motion (the simulator run as fast as possible)
+/// loses nothing.
+const TRAJECTORY_RING: usize = 1 << 16;
+
 /// What the robot (or simulator) tells the callback each period.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CycleInput {
@@ -91,6 +99,8 @@ impl std::fmt::Display for StopReason {
 /// What happened, for the non-realtime side.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum EventKind {
+    /// The arm set off toward the step's pick (the first waypoint of the step).
+    Started,
     Reached {
         phase: Phase,
     },
@@ -118,6 +128,16 @@ pub struct Event {
     pub cycle: u64,
     pub step: u32,
     pub kind: EventKind,
+}
+
+/// One sample of the commanded trajectory, every [`TRAJECTORY_DECIMATION`] cycles.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrajectorySample {
+    /// Control cycles since the generator started.
+    pub cycle: u64,
+    /// The commanded tip pose (x, y, z, yaw).
+    pub pose: [f64; 4],
+    pub suction: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -168,6 +188,11 @@ pub struct MotionGenerator {
     events: rtrb::Producer<Event>,
     /// Events that did not fit in the ring (never expected: it is sized to the plan).
     pub events_dropped: u64,
+    trajectory: rtrb::Producer<TrajectorySample>,
+    /// Trajectory samples that did not fit in the ring (its reader fell minutes behind).
+    pub samples_dropped: u64,
+    /// The cycle at or after which the next trajectory sample is taken.
+    next_sample: u64,
     mode: Mode,
     state: Kinematic,
     guard: Differentiator,
@@ -179,10 +204,11 @@ pub struct MotionGenerator {
     heartbeat: (u64, u64),
 }
 
-/// The non-realtime ends of the generator's two rings.
+/// The non-realtime ends of the generator's rings.
 pub struct Handles {
     pub waypoints: rtrb::Producer<Waypoint>,
     pub events: rtrb::Consumer<Event>,
+    pub trajectory: rtrb::Consumer<TrajectorySample>,
 }
 
 impl MotionGenerator {
@@ -190,6 +216,7 @@ impl MotionGenerator {
     pub fn new(config: &Config, waypoints: usize, events: usize) -> (MotionGenerator, Handles) {
         let (wp_tx, wp_rx) = rtrb::RingBuffer::new(waypoints.max(1));
         let (ev_tx, ev_rx) = rtrb::RingBuffer::new(events.max(1));
+        let (tr_tx, tr_rx) = rtrb::RingBuffer::new(TRAJECTORY_RING);
         let normal = config.limits();
         // Rounded up: a timeout never shrinks to nothing.
         let cycles = |s: f64| (s / CYCLE).ceil() as u64;
@@ -209,6 +236,9 @@ impl MotionGenerator {
             waypoints: wp_rx,
             events: ev_tx,
             events_dropped: 0,
+            trajectory: tr_tx,
+            samples_dropped: 0,
+            next_sample: 0,
             mode: Mode::Start,
             state: Kinematic::default(),
             guard: Differentiator::default(),
@@ -224,6 +254,7 @@ impl MotionGenerator {
             Handles {
                 waypoints: wp_tx,
                 events: ev_rx,
+                trajectory: tr_rx,
             },
         )
     }
@@ -268,6 +299,7 @@ impl MotionGenerator {
             self.guard.reset(input.commanded);
             self.heartbeat = (input.heartbeat, self.cycle);
             self.next_waypoint();
+            self.sample(input.commanded);
             return CycleOutput {
                 command: input.commanded,
                 suction: self.suction,
@@ -312,6 +344,7 @@ impl MotionGenerator {
             }
         }
         self.guard = guard;
+        self.sample(self.state.position);
         CycleOutput {
             command: self.state.position,
             suction: self.suction,
@@ -472,6 +505,9 @@ impl MotionGenerator {
         match self.waypoints.pop() {
             Ok(waypoint) => {
                 self.step = waypoint.step;
+                if waypoint.phase == Phase::Approach {
+                    self.emit(EventKind::Started);
+                }
                 let slow = waypoint.slow;
                 if slow != self.slow_now {
                     let limits = if slow { self.slow } else { self.normal };
@@ -495,6 +531,22 @@ impl MotionGenerator {
         self.emit(EventKind::Braking { reason });
         self.otg.brake(&self.state);
         self.mode = Mode::Braking(reason);
+    }
+
+    /// Keeps the command in the trajectory when a decimation boundary has been reached.
+    fn sample(&mut self, command: [f64; 4]) {
+        if self.cycle < self.next_sample {
+            return;
+        }
+        self.next_sample = (self.cycle / TRAJECTORY_DECIMATION + 1) * TRAJECTORY_DECIMATION;
+        let sample = TrajectorySample {
+            cycle: self.cycle,
+            pose: command,
+            suction: self.suction,
+        };
+        if self.trajectory.push(sample).is_err() {
+            self.samples_dropped += 1;
+        }
     }
 
     fn emit(&mut self, kind: EventKind) {

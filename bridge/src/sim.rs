@@ -11,7 +11,7 @@ use crate::stats::LoopStats;
 use dallebot_types::Plan;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// An object on the simulated table: its suction point (x, y, z of its top, yaw).
@@ -77,6 +77,9 @@ pub struct SimPanda {
     pub suction_model: SuctionModel,
     pub pacing: Pacing,
     pub stop: Arc<AtomicBool>,
+    /// The dataflow's heartbeat, when the simulator runs in a bridge process fed by one;
+    /// without it the simulator beats by itself (see `faults.heartbeat_stops_at`).
+    pub heartbeat: Option<Arc<AtomicU64>>,
     /// Commands beyond the robot's limits, in the order they came (the robot faults at the
     /// first; kept for reports).
     pub violations: Vec<(u64, Violation)>,
@@ -114,6 +117,7 @@ impl SimPanda {
             suction_model: SuctionModel::default(),
             pacing: Pacing::Fast,
             stop: Arc::new(AtomicBool::new(false)),
+            heartbeat: None,
             violations: Vec::new(),
             time: 0,
             error: None,
@@ -232,6 +236,9 @@ impl SimPanda {
     /// The simulated heartbeat: one beat per 10 ms of simulated time, until it is made to
     /// stop (`faults.heartbeat_stops_at`).
     fn heartbeat_now(&self) -> u64 {
+        if let Some(beats) = &self.heartbeat {
+            return beats.load(Ordering::Acquire);
+        }
         let t = self
             .faults
             .heartbeat_stops_at

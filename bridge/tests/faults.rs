@@ -109,14 +109,19 @@ fn heartbeat_lost_mid_transfer_stops_within_the_limits() {
         .iter()
         .find(|e| matches!(e.kind, EventKind::Stopped { .. }))
         .unwrap();
-    // Detected within the timeout (and one beat), stopped within half a second.
+    // Detected within the timeout (and one beat), at rest within the braking bound.
     let timeout = (config.heartbeat_timeout * 1000.0) as u64;
     assert!(
         braking.cycle > at && braking.cycle <= at + timeout + 10,
         "{} vs {at}",
         braking.cycle
     );
-    assert!(stopped.cycle - braking.cycle < 500);
+    let bound = (config.braking_time() * 1000.0).ceil() as u64;
+    assert!(
+        stopped.cycle - braking.cycle <= bound,
+        "{} cycles to rest, the bound is {bound}",
+        stopped.cycle - braking.cycle
+    );
     let message = outcome.abort.unwrap().to_string();
     assert!(
         message.contains("step 0") && message.contains("heartbeat"),

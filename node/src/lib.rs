@@ -376,6 +376,28 @@ pub struct InputSlot<'a> {
     pub message: Option<&'a Envelope>,
 }
 
+/// The run's pulse: a count the runtime advances every [`PULSE_PERIOD`] while the run goes
+/// on and this node hears its coordinator. It stops when the coordinator, the link to it
+/// or the node's own process is gone; an operator that drives hardware passes it on as
+/// the hardware's heartbeat.
+#[derive(Clone, Debug, Default)]
+pub struct Pulse(std::sync::Arc<std::sync::atomic::AtomicU64>);
+
+/// How often the runtime beats a run's pulse.
+pub const PULSE_PERIOD: std::time::Duration = std::time::Duration::from_millis(20);
+
+impl Pulse {
+    /// The runtime's side: one beat.
+    pub fn beat(&self) {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Release);
+    }
+
+    /// Beats so far.
+    pub fn count(&self) -> u64 {
+        self.0.load(std::sync::atomic::Ordering::Acquire)
+    }
+}
+
 /// What the runtime hands a reaction; see [`Context::new`].
 pub struct Reaction<'a> {
     pub node_id: &'a str,
@@ -394,6 +416,8 @@ pub struct Reaction<'a> {
     /// Called on every input read and send; the runtime's schedule-perturbation tests hook
     /// random sleeps in here.
     pub hook: Option<&'a mut dyn FnMut()>,
+    /// The run's pulse; `None` where nothing beats it (a test's reaction).
+    pub pulse: Option<&'a Pulse>,
 }
 
 /// Everything a reaction may read and do.
@@ -432,6 +456,11 @@ impl<'a> Context<'a> {
 
     pub fn params(&self) -> &Params {
         self.r.params
+    }
+
+    /// The run's pulse (see [`Pulse`]); `None` where the runtime beats none.
+    pub fn pulse(&self) -> Option<Pulse> {
+        self.r.pulse.cloned()
     }
 
     /// Randomness seeded from (dataflow seed, node id, logical time, reaction index): the
@@ -546,6 +575,7 @@ mod tests {
             sent,
             deliver: None,
             hook: None,
+            pulse: None,
         }
     }
 

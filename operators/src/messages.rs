@@ -229,7 +229,30 @@ pub struct Executed {
     pub limit_fraction: f64,
 }
 
+/// One thing the arm did, as it happened: a motion event of the bridge (started, reached
+/// a waypoint, picked, placed, braking, stopped, settled), a robot error or a recovery.
+/// `label` names the step's object.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArmEvent {
+    pub observed: dallebot_bridge::execute::Observed,
+    pub label: String,
+}
+
+/// A stretch of the commanded trajectory at 100 Hz: [`Trajectory::CHUNK`] samples (fewer
+/// in the last), in order.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    pub samples: Vec<dallebot_bridge::motion::TrajectorySample>,
+}
+
+impl Trajectory {
+    /// One second of motion per message.
+    pub const CHUNK: usize = 100;
+}
+
 dallebot_shm::bincode_payload!(
+    ArmEvent => "dallebot/arm-event";
+    Trajectory => "dallebot/trajectory";
     CameraInfo => "dallebot/camera-info", 3;
     Objects => "dallebot/objects", 2;
     Described => "dallebot/described", 2;
@@ -241,7 +264,7 @@ dallebot_shm::bincode_payload!(
     Layout => "dallebot/layout", 2;
     Projected => "dallebot/projected";
     Planned => "dallebot/plan";
-    Executed => "dallebot/executed";
+    Executed => "dallebot/executed", 2;
     View => "dallebot/view";
 );
 

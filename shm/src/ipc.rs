@@ -196,6 +196,7 @@ impl Domain {
         &self,
         key: &str,
         shape: StreamShape,
+        overwrite: bool,
     ) -> Result<
         iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], WireHeader>,
         TransportError,
@@ -211,7 +212,7 @@ impl Domain {
             // out. The margin covers samples iceoryx2 has not taken back yet.
             .subscriber_max_borrowed_samples(shape.depth + 2)
             .history_size(0)
-            .enable_safe_overflow(false)
+            .enable_safe_overflow(overwrite)
             .open_or_create()
             .map_err(|e| setup(format!("open stream `{key}`"))(format!("{e:?}")))
     }
@@ -229,13 +230,38 @@ impl Domain {
 
     /// The sending end of stream `key` (`dallebot/<dataflow>/<node>/<output>`).
     pub fn publisher(&self, key: &str, shape: StreamShape) -> Result<Publisher, TransportError> {
-        let service = self.pubsub(key, shape)?;
+        self.publisher_with(key, shape, false)
+    }
+
+    /// A sending end that never waits: when a subscriber's queue is full, its oldest
+    /// sample gives way (a heartbeat, where only the latest counts and a sender must not
+    /// hang on a receiver that died). Both ends must be opened as overwriting.
+    pub fn overwriting_publisher(
+        &self,
+        key: &str,
+        shape: StreamShape,
+    ) -> Result<Publisher, TransportError> {
+        self.publisher_with(key, shape, true)
+    }
+
+    fn publisher_with(
+        &self,
+        key: &str,
+        shape: StreamShape,
+        overwrite: bool,
+    ) -> Result<Publisher, TransportError> {
+        let service = self.pubsub(key, shape, overwrite)?;
+        let backpressure = if overwrite {
+            BackpressureStrategy::DiscardData
+        } else {
+            BackpressureStrategy::RetryUntilDelivered
+        };
         let publisher = service
             .publisher_builder()
             .initial_max_slice_len(shape.frame_capacity.max(1))
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(shape.loan_pool.max(1))
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .backpressure_strategy(backpressure)
             .create()
             .map_err(|e| setup(format!("create the publisher of `{key}`"))(format!("{e:?}")))?;
         let notifier = self
@@ -260,7 +286,29 @@ impl Domain {
         type_name: &str,
         shape: StreamShape,
     ) -> Result<Subscriber, TransportError> {
-        let service = self.pubsub(key, shape)?;
+        self.subscriber_with(key, stream, type_name, shape, false)
+    }
+
+    /// The receiving end of an [`Domain::overwriting_publisher`]'s stream.
+    pub fn overwriting_subscriber(
+        &self,
+        key: &str,
+        stream: &str,
+        type_name: &str,
+        shape: StreamShape,
+    ) -> Result<Subscriber, TransportError> {
+        self.subscriber_with(key, stream, type_name, shape, true)
+    }
+
+    fn subscriber_with(
+        &self,
+        key: &str,
+        stream: &str,
+        type_name: &str,
+        shape: StreamShape,
+        overwrite: bool,
+    ) -> Result<Subscriber, TransportError> {
+        let service = self.pubsub(key, shape, overwrite)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(shape.depth)

@@ -21,7 +21,7 @@ use crate::dataflow::Dataflow;
 use crate::descriptor::QueueMode;
 use crate::digest::{StreamDigest, run_digest};
 use crossbeam_channel::{Receiver, Sender};
-use dallebot_node::OperatorError;
+use dallebot_node::{OperatorError, PULSE_PERIOD, Pulse};
 use dallebot_shm::{Envelope, Time, format_nanos};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -238,6 +238,9 @@ pub fn run(
         .then(|| spawn_progress_line(progress.clone(), done.clone()));
 
     let stop = options.stop.clone().unwrap_or_default();
+    // In one process the coordinator is this process: the pulse beats while it runs.
+    let pulse = Pulse::default();
+    let beating = spawn_pulse(pulse.clone(), done.clone());
     let mut handles = Vec::new();
     // Streams are numbered in `Dataflow::streams` order: node by node, output by output.
     let mut first_stream = 0;
@@ -258,6 +261,7 @@ pub fn run(
             outputs,
             Chaos::new(options.chaos, i),
             progress.clone(),
+            pulse.clone(),
         );
         let job: Box<dyn FnOnce() -> NodeDone + Send> =
             if let Some(recorded) = options.replaced.get(&i) {
@@ -287,10 +291,24 @@ pub fn run(
     if let Some(m) = monitor {
         let _ = m.join();
     }
+    let _ = beating.join();
     let (per_node, drops) = joined?;
     let mut report = RunReport::new(df, per_node.into_iter().flatten(), drops, started);
     report.stopped = stop.load(Ordering::Relaxed);
     Ok(report)
+}
+
+/// Beats `pulse` every [`PULSE_PERIOD`] until `done`.
+fn spawn_pulse(pulse: Pulse, done: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
+    std::thread::Builder::new()
+        .name("dallebot-pulse".into())
+        .spawn(move || {
+            while !done.load(Ordering::Relaxed) {
+                pulse.beat();
+                std::thread::sleep(PULSE_PERIOD);
+            }
+        })
+        .expect("spawn the pulse thread")
 }
 
 /// Each output's subscribers and each input's receiver: one channel per edge. Edges into
@@ -412,6 +430,7 @@ pub(crate) fn run_node(
     sinks: Vec<Vec<Sink>>,
     pace: Option<Instant>,
     stop: &AtomicBool,
+    pulse: Pulse,
 ) -> Result<Vec<(String, u64)>, RunError> {
     let node = &df.nodes[index];
     let outputs = Outputs::new(node, vec![0; node.spec.outputs.len()], sinks, false, None);
@@ -421,6 +440,7 @@ pub(crate) fn run_node(
         outputs,
         Chaos::new(None, index),
         Arc::default(),
+        pulse,
     );
     let done = match node.source {
         Some(source) => worker.source(source, pace, stop),

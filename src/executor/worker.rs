@@ -7,7 +7,7 @@ use crate::dataflow::{Input, Node, Source};
 use crate::descriptor::{QueueMode, Trigger};
 use crate::digest::StreamDigest;
 use crossbeam_channel::{Receiver, Select, TryRecvError};
-use dallebot_node::{Context, InputSlot, Operator, Reaction};
+use dallebot_node::{Context, InputSlot, Operator, Pulse, Reaction};
 use dallebot_shm::{Time, format_nanos};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -89,6 +89,7 @@ pub(super) struct Worker {
     progress: Arc<Progress>,
     /// The time of the last reactions and how many there were.
     reacted: Option<(Time, u32)>,
+    pulse: Pulse,
 }
 
 impl Worker {
@@ -98,6 +99,7 @@ impl Worker {
         outputs: Outputs,
         chaos: Chaos,
         progress: Arc<Progress>,
+        pulse: Pulse,
     ) -> Worker {
         Worker {
             node: node.clone(),
@@ -106,6 +108,7 @@ impl Worker {
             chaos,
             progress,
             reacted: None,
+            pulse,
         }
     }
 
@@ -150,6 +153,7 @@ impl Worker {
             sent: &mut sent,
             deliver: Some(&mut deliver),
             hook: Some(&mut hook),
+            pulse: Some(&self.pulse),
         }));
         // A delivery that failed is the cause of whatever the operator made of it.
         if let Some(e) = streamed.1 {

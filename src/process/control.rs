@@ -10,7 +10,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message changes; both ends must speak the same.
-pub const PROTOCOL: u32 = 2;
+pub const PROTOCOL: u32 = 3;
 
 /// Lines on a node process's stdout that start with this are for its launcher; any other
 /// line is the node's own output.
@@ -24,6 +24,9 @@ pub enum ToNode {
     Start,
     /// End the sources now; the graph drains.
     Stop,
+    /// The coordinator is there and heard: the run's pulse beats once (see
+    /// `dallebot_node::Pulse`).
+    Pulse,
 }
 
 /// From a node process to its launcher.
@@ -50,6 +53,8 @@ pub enum ToDaemon {
     Start,
     Stop,
     Abort,
+    /// The coordinator is there: pass a pulse on to this machine's nodes.
+    Pulse,
 }
 
 /// From a daemon to the coordinator, about one run.

@@ -15,6 +15,7 @@ use super::{Launch, POLL, RunId, TlsPaths, VERSION, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::RunError;
 use crossbeam_channel::{Receiver, Sender};
+use dallebot_node::PULSE_PERIOD;
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::{Net, NetConfig, NetWatch};
 use std::collections::BTreeMap;
@@ -286,12 +287,21 @@ fn run_here(
     launcher.tell_all(ToNode::Start);
     while !launcher.finished() {
         coordinator_there(&coordinator)?;
-        match commands.try_recv() {
-            Ok(ToDaemon::Stop) => launcher.tell_all(ToNode::Stop),
-            Ok(ToDaemon::Abort) => return Err(aborted()),
-            _ => {}
+        let mut pulsed = false;
+        while let Ok(command) = commands.try_recv() {
+            match command {
+                ToDaemon::Stop => launcher.tell_all(ToNode::Stop),
+                ToDaemon::Abort => return Err(aborted()),
+                ToDaemon::Pulse => pulsed = true,
+                _ => {}
+            }
         }
-        launcher.poll(POLL)?;
+        // Pulses that came together are one: the nodes' pulse is their heartbeat, and a
+        // late burst must not hide the gap before it.
+        if pulsed {
+            launcher.tell_all(ToNode::Pulse);
+        }
+        launcher.poll(PULSE_PERIOD / 2)?;
     }
     Ok(launcher.drops().to_vec())
 }

@@ -5,8 +5,9 @@ use super::ends::Ends;
 use super::launcher::Launcher;
 use super::listen::{Listeners, connect_all, subscribe_all};
 use super::placement::domain_id;
-use super::{Coordination, POLL, ProcessOptions, setup_err};
+use super::{Coordination, ProcessOptions, setup_err};
 use crate::executor::{RunError, RunReport, Tap};
+use dallebot_node::PULSE_PERIOD;
 use dallebot_shm::ipc::Domain;
 use std::time::Instant;
 
@@ -41,15 +42,21 @@ pub(super) fn coordinate_local(
     }
 }
 
-/// Until every node has ended; a stop request is passed on once.
+/// Until every node has ended, beating the run's pulse; a stop request is passed on once.
 fn supervise(launcher: &mut Launcher, options: &ProcessOptions) -> Result<(), RunError> {
     let mut stopping = false;
+    let mut beaten = Instant::now();
+    launcher.tell_all(ToNode::Pulse);
     while !launcher.finished() {
         if !stopping && options.stop_requested() {
             stopping = true;
             launcher.tell_all(ToNode::Stop);
         }
-        launcher.poll(POLL)?;
+        if beaten.elapsed() >= PULSE_PERIOD {
+            beaten = Instant::now();
+            launcher.tell_all(ToNode::Pulse);
+        }
+        launcher.poll(PULSE_PERIOD / 2)?;
     }
     Ok(())
 }

@@ -14,6 +14,7 @@ use super::placement::domain_id;
 use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, RunId, VERSION, setup_err};
 use crate::dataflow::Dataflow;
 use crate::executor::{RunError, RunReport, Tap};
+use dallebot_node::PULSE_PERIOD;
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::{Net, NetInbox, NetWatch};
 use std::collections::BTreeSet;
@@ -279,12 +280,28 @@ impl<'a> Machines<'a> {
         Ok(())
     }
 
-    /// Starts every machine and follows them until all have finished; a stop request is
-    /// passed on once. Returns the lossy inputs' drops of all machines.
+    /// Starts every machine and follows them until all have finished, beating the run's
+    /// pulse from a thread of its own; a stop request is passed on once. Returns the lossy
+    /// inputs' drops of all machines.
     fn supervise(&self, options: &ProcessOptions) -> Result<Drops, RunError> {
         for m in &self.df.machines {
             self.tell(&m.name, ToDaemon::Start)?;
         }
+        let over = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                while !over.load(std::sync::atomic::Ordering::Relaxed) {
+                    self.tell_all(ToDaemon::Pulse);
+                    std::thread::sleep(PULSE_PERIOD);
+                }
+            });
+            let result = self.follow(options);
+            over.store(true, std::sync::atomic::Ordering::Relaxed);
+            result
+        })
+    }
+
+    fn follow(&self, options: &ProcessOptions) -> Result<Drops, RunError> {
         let mut finished = BTreeSet::new();
         let mut drops = Vec::new();
         let mut stopping: Option<Instant> = None;

@@ -11,6 +11,7 @@ use crate::dataflow::{Dataflow, Input, StreamRef};
 use crate::descriptor::QueueMode;
 use crate::executor::{self, Event, RunError, Sink};
 use crossbeam_channel::Receiver;
+use dallebot_node::Pulse;
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::Net;
 use dallebot_shm::wire::WireEvent;
@@ -104,7 +105,8 @@ pub fn node_main(
     );
     wait_for_start()?;
     let started = Instant::now();
-    let stop = watch_for_stop(node_id);
+    let pulse = Pulse::default();
+    let stop = follow_launcher(node_id, pulse.clone());
     let result = executor::run_node(
         df,
         index,
@@ -112,6 +114,7 @@ pub fn node_main(
         sinks,
         (!launch.fast).then_some(started),
         &stop,
+        pulse,
     );
     // Closing the session can lose what it has not sent yet (QUIC drops it): wait until
     // every remote subscriber has seen each stream's end, as it says by withdrawing its
@@ -247,19 +250,24 @@ fn wait_for_start() -> Result<(), RunError> {
     }
 }
 
-/// A flag set when the launcher says stop; the process exits when the launcher goes away.
-fn watch_for_stop(node_id: &str) -> Arc<AtomicBool> {
+/// A flag set when the launcher says stop, and `pulse` beaten at each of the launcher's
+/// pulses; the process exits when the launcher goes away.
+fn follow_launcher(node_id: &str, pulse: Pulse) -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let stopper = stop.clone();
     let id = node_id.to_owned();
     std::thread::spawn(move || {
         let mut line = String::new();
         while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
-            if let Some(Ok(Envelope {
-                body: ToNode::Stop, ..
-            })) = Envelope::from_line(line.trim_end())
-            {
-                stopper.store(true, Ordering::Relaxed);
+            match Envelope::from_line(line.trim_end()) {
+                Some(Ok(Envelope {
+                    body: ToNode::Stop, ..
+                })) => stopper.store(true, Ordering::Relaxed),
+                Some(Ok(Envelope {
+                    body: ToNode::Pulse,
+                    ..
+                })) => pulse.beat(),
+                _ => {}
             }
             line.clear();
         }
