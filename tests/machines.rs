@@ -224,66 +224,6 @@ fn ctrl_c_stops_every_node_on_every_machine_and_cleans_shared_memory() {
 }
 
 /// Three network namespaces on a bridge (in a fourth), removed when dropped.
-struct Netns {
-    names: Vec<String>,
-}
-
-impl Netns {
-    fn ip(args: &[&str]) -> bool {
-        Command::new("ip")
-            .args(args)
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    }
-
-    fn create(tag: &str, subnet: u8) -> Option<Netns> {
-        let sw = format!("dbt-sw-{tag}");
-        let mut ns = Netns {
-            names: vec![sw.clone()],
-        };
-        if !Self::ip(&["netns", "add", &sw]) {
-            return None;
-        }
-        let ok = Self::ip(&["-n", &sw, "link", "add", "br0", "type", "bridge"])
-            && Self::ip(&["-n", &sw, "link", "set", "br0", "up"]);
-        if !ok {
-            return None;
-        }
-        for (k, h) in ["a", "b", "c"].iter().enumerate() {
-            let name = format!("dbt-{h}-{tag}");
-            let (inner, outer) = (format!("v{h}{tag}"), format!("s{h}{tag}"));
-            let addr = format!("10.231.{subnet}.{}/24", k + 1);
-            let ok = Self::ip(&["netns", "add", &name])
-                && {
-                    ns.names.push(name.clone());
-                    true
-                }
-                && Self::ip(&[
-                    "link", "add", &inner, "type", "veth", "peer", "name", &outer,
-                ])
-                && Self::ip(&["link", "set", &inner, "netns", &name])
-                && Self::ip(&["link", "set", &outer, "netns", &sw])
-                && Self::ip(&["-n", &sw, "link", "set", &outer, "master", "br0", "up"])
-                && Self::ip(&["-n", &name, "addr", "add", &addr, "dev", &inner])
-                && Self::ip(&["-n", &name, "link", "set", &inner, "up"])
-                && Self::ip(&["-n", &name, "link", "set", "lo", "up"]);
-            if !ok {
-                return None;
-            }
-        }
-        Some(ns)
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        for n in &self.names {
-            Self::ip(&["netns", "del", n]);
-        }
-    }
-}
-
 fn in_ns(ns: &str, args: &[&str]) -> Command {
     let mut c = Command::new("ip");
     c.args(["netns", "exec", ns, exe()]).args(args);
@@ -292,17 +232,14 @@ fn in_ns(ns: &str, args: &[&str]) -> Command {
 
 #[test]
 fn three_network_namespaces_and_a_killed_daemon() {
-    let is_root = std::fs::read_to_string("/proc/self/status").is_ok_and(|s| {
-        s.lines()
-            .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0"))
-    });
+    let is_root = is_root();
     let tag = format!("{}", std::process::id() % 10000);
     let subnet = (std::process::id() % 200) as u8 + 20;
     // Orphans of the daemon killed below become this process's children, to be reaped.
     // SAFETY: prctl only changes this process's own attribute.
     unsafe { libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1) };
     let Some(netns) = (if is_root {
-        Netns::create(&tag, subnet)
+        Netns::create(&tag, subnet, &["a", "b", "c"])
     } else {
         None
     }) else {

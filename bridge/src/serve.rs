@@ -172,6 +172,8 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
     let ok = finished.outcome.ok() && finished.violations == 0;
     let _ = reports.try_send(Report::Finished(Box::new(finished)));
     wait_for(&reporter, FLUSH_TIMEOUT);
+    drop(reports);
+    leave(end);
     Ok(if ok {
         ExitCode::SUCCESS
     } else {
@@ -273,6 +275,21 @@ fn spawn_reporter(end: Arc<BridgeEnd>) -> (SyncSender<Report>, Receiver<()>) {
         }
     });
     (tx, done_rx)
+}
+
+/// Closes this end of the link once the threads have let go of it, and removes the link's
+/// shared memory if its node is gone too (killed: it could not).
+fn leave(mut end: Arc<BridgeEnd>) {
+    let deadline = Instant::now() + FLUSH_TIMEOUT;
+    loop {
+        match Arc::try_unwrap(end) {
+            Ok(end) => break drop(end),
+            Err(_) if Instant::now() > deadline => return,
+            Err(shared) => end = shared,
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    dallebot_shm::ipc::Domain::sweep_dead();
 }
 
 /// Waits until the reporter has sent the last report, or `timeout`.

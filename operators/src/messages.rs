@@ -231,11 +231,29 @@ pub struct Executed {
 
 /// One thing the arm did, as it happened: a motion event of the bridge (started, reached
 /// a waypoint, picked, placed, braking, stopped, settled), a robot error or a recovery.
-/// `label` names the step's object.
+/// `label` names the object of `step` (none for the way home, the step after the last).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ArmEvent {
-    pub observed: dallebot_bridge::execute::Observed,
+    pub step: usize,
     pub label: String,
+    pub observed: dallebot_bridge::execute::Observed,
+}
+
+/// `step 2 (fork): Reached { phase: Lift }`.
+impl std::fmt::Display for ArmEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        use dallebot_bridge::execute::Observed;
+        write!(f, "step {}", self.step)?;
+        if !self.label.is_empty() {
+            write!(f, " ({})", self.label)?;
+        }
+        match &self.observed {
+            Observed::Event(e) => write!(f, ": {:?}", e.kind),
+            Observed::Fault { error, .. } => write!(f, ": robot error: {error}"),
+            Observed::Recovered { .. } => write!(f, ": recovered; the step is retried slowly"),
+            Observed::Sample(_) => Ok(()),
+        }
+    }
 }
 
 /// A stretch of the commanded trajectory at 100 Hz: [`Trajectory::CHUNK`] samples (fewer

@@ -51,7 +51,7 @@ pub fn replay(args: ReplayArgs) -> Result<ExitCode> {
         .with_context(|| format!("replaying {}", recording.display()))?;
     for id in replay::world_nodes(&df, &registry) {
         eprintln!(
-            "`{id}` answers from the recording: it called a service, which a replay never asks again"
+            "`{id}` answers from the recording: it is a source of the world (a service, the arm), which a replay never asks or drives again"
         );
     }
     eprintln!(

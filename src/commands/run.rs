@@ -3,10 +3,16 @@
 use super::{TlsArgs, load, stop_on_ctrl_c};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
-use dallebot::executor::{self, RunOptions};
+use dallebot::RecordedRunError;
+use dallebot::executor::{self, Message, RunOptions, Tap};
 use dallebot::process::{self, ProcessOptions};
+use dallebot_bridge::execute::Observed;
+use dallebot_bridge::motion::Event;
+use dallebot_operators::messages::ArmEvent;
+use dallebot_shm::Payload;
 use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -55,6 +61,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         Executor::InProcess
     });
     let record = args.record.as_deref();
+    let watch = ArmWatch::default();
     let report = if executor == Executor::Processes {
         let options = ProcessOptions {
             exe: std::env::current_exe().context("locating the dallebot executable")?,
@@ -65,7 +72,9 @@ pub fn run(args: RunArgs) -> Result<()> {
             tls: args.tls.paths(process::Role::Coordinator)?,
             auth: args.tls.auth()?,
         };
-        dallebot::run_maybe_recorded(&df, record, |tap| process::run(&df, options, tap))
+        dallebot::run_maybe_recorded(&df, record, |tap| {
+            process::run(&df, options, Some(watch.tap(tap)))
+        })
     } else {
         let options = RunOptions {
             pace: !args.fast,
@@ -74,8 +83,11 @@ pub fn run(args: RunArgs) -> Result<()> {
             stop: Some(stop),
             ..RunOptions::default()
         };
-        dallebot::run_maybe_recorded(&df, record, |tap| executor::run(&df, options, tap))
+        dallebot::run_maybe_recorded(&df, record, |tap| {
+            executor::run(&df, options, Some(watch.tap(tap)))
+        })
     }
+    .map_err(|e| watch.explain(e))
     .with_context(|| format!("running {}", args.file.display()))?;
     let mut line = format!("ran {}: {}", args.file.display(), report.summary_line());
     if let Some(path) = record {
@@ -86,4 +98,61 @@ pub fn run(args: RunArgs) -> Result<()> {
         eprintln!("  lossy input {input} dropped {n} messages");
     }
     Ok(())
+}
+
+/// Keeps the arm's last event while a run goes on, so that a run that fails while the arm
+/// moves says where the arm was (which step, which object) and what the arm does about it.
+#[derive(Clone, Default)]
+struct ArmWatch(Arc<Mutex<Option<ArmEvent>>>);
+
+impl ArmWatch {
+    /// A tap that watches, then passes every message on to `inner` (the recorder's).
+    fn tap(&self, inner: Option<Box<dyn Tap>>) -> Box<dyn Tap> {
+        Box::new(Watching {
+            last: self.0.clone(),
+            inner,
+        })
+    }
+
+    /// `error`, with the arm's last event when it had begun and not ended.
+    fn explain(&self, error: RecordedRunError) -> anyhow::Error {
+        let last = self.0.lock().expect("arm watch").take();
+        let error = anyhow::Error::new(error);
+        match last {
+            Some(event) if !ended(&event) => error.context(format!(
+                "the arm's last event: {event}; a bridge that stops hearing the run's pulse brakes the arm to rest by itself within its heartbeat timeout (see the bridge's log on the arm's machine)"
+            )),
+            _ => error,
+        }
+    }
+}
+
+struct Watching {
+    last: Arc<Mutex<Option<ArmEvent>>>,
+    inner: Option<Box<dyn Tap>>,
+}
+
+impl Tap for Watching {
+    fn message(&mut self, stream: usize, message: &Message) {
+        if message.header.type_name == ArmEvent::TYPE_NAME
+            && let Ok(event) = message.decode::<ArmEvent>()
+        {
+            *self.last.lock().expect("arm watch") = Some(event);
+        }
+        if let Some(inner) = &mut self.inner {
+            inner.message(stream, message);
+        }
+    }
+}
+
+/// Whether the arm was at rest for good after `event`.
+fn ended(event: &ArmEvent) -> bool {
+    use dallebot_bridge::motion::EventKind;
+    matches!(
+        event.observed,
+        Observed::Event(Event {
+            kind: EventKind::Settled | EventKind::Stopped { .. },
+            ..
+        })
+    )
 }

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -221,5 +221,75 @@ pub fn role_certificates(dir: &Path) {
         let (cert, key) = test_leaf(&issuer, &format!("dallebot-{role}"));
         std::fs::write(dir.join(format!("{role}.pem")), cert).unwrap();
         write_private(&dir.join(format!("{role}.key")), &key);
+    }
+}
+
+/// Whether the tests run as root (network namespaces need it; CI runs as root).
+pub fn is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status").is_ok_and(|s| {
+        s.lines()
+            .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("0"))
+    })
+}
+
+/// Network namespaces `dbt-<host>-<tag>` on veth links to a switch namespace's bridge,
+/// host k at 10.231.<subnet>.k; removed when dropped.
+pub struct Netns {
+    names: Vec<String>,
+}
+
+impl Netns {
+    pub fn ip(args: &[&str]) -> bool {
+        Command::new("ip")
+            .args(args)
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    }
+
+    pub fn create(tag: &str, subnet: u8, hosts: &[&str]) -> Option<Netns> {
+        let sw = format!("dbt-sw-{tag}");
+        let mut ns = Netns {
+            names: vec![sw.clone()],
+        };
+        if !Self::ip(&["netns", "add", &sw]) {
+            return None;
+        }
+        let ok = Self::ip(&["-n", &sw, "link", "add", "br0", "type", "bridge"])
+            && Self::ip(&["-n", &sw, "link", "set", "br0", "up"]);
+        if !ok {
+            return None;
+        }
+        for (k, h) in hosts.iter().enumerate() {
+            let name = format!("dbt-{h}-{tag}");
+            let (inner, outer) = (format!("v{h}{tag}"), format!("s{h}{tag}"));
+            let addr = format!("10.231.{subnet}.{}/24", k + 1);
+            let ok = Self::ip(&["netns", "add", &name])
+                && {
+                    ns.names.push(name.clone());
+                    true
+                }
+                && Self::ip(&[
+                    "link", "add", &inner, "type", "veth", "peer", "name", &outer,
+                ])
+                && Self::ip(&["link", "set", &inner, "netns", &name])
+                && Self::ip(&["link", "set", &outer, "netns", &sw])
+                && Self::ip(&["-n", &sw, "link", "set", &outer, "master", "br0", "up"])
+                && Self::ip(&["-n", &name, "addr", "add", &addr, "dev", &inner])
+                && Self::ip(&["-n", &name, "link", "set", &inner, "up"])
+                && Self::ip(&["-n", &name, "link", "set", "lo", "up"]);
+            if !ok {
+                return None;
+            }
+        }
+        Some(ns)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for n in &self.names {
+            Self::ip(&["netns", "del", n]);
+        }
     }
 }

@@ -176,13 +176,14 @@ impl Streams {
             Observed::Fault { step, .. } | Observed::Recovered { step } => *step,
         };
         let event = ArmEvent {
+            step,
             label: labels.of_step(step),
             observed,
         };
         // Live, each event on the terminal names the step: if this process dies, the
         // last lines of its log say where the arm was.
         if live {
-            eprintln!("{}: {}", ctx.node_id(), describe_event(&event, step));
+            eprintln!("{}: {event}", ctx.node_id());
         }
         ctx.send("events", &event)
     }
@@ -192,21 +193,6 @@ impl Streams {
             return Ok(());
         }
         ctx.send("trajectory", &std::mem::take(&mut self.trajectory))
-    }
-}
-
-/// One line for the terminal.
-fn describe_event(event: &ArmEvent, step: usize) -> String {
-    let what = match &event.observed {
-        Observed::Event(e) => format!("{:?}", e.kind),
-        Observed::Fault { error, .. } => format!("robot error: {error}"),
-        Observed::Recovered { .. } => "recovered; the step is retried slowly".into(),
-        Observed::Sample(_) => String::new(),
-    };
-    if event.label.is_empty() {
-        format!("step {step}: {what}")
-    } else {
-        format!("step {step} ({}): {what}", event.label)
     }
 }
 
