@@ -5,7 +5,7 @@ mod commands;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use commands::{complete, dataflow, figures, models, plan, processes, recording, run, study};
+use commands::{arm, complete, dataflow, figures, models, plan, processes, recording, run, study};
 use dallebot::diagnostic::Diagnostics;
 use std::process::ExitCode;
 
@@ -33,6 +33,8 @@ enum Command {
     NodeProcess(processes::NodeProcessArgs),
     /// Serve this machine's part of multi-machine dataflows.
     Daemon(processes::DaemonArgs),
+    /// The operator's controls of the arm: `dallebot arm stop`.
+    Arm(arm::ArmArgs),
     /// Run a recording's dataflow again, optionally replacing nodes by their recorded outputs.
     Replay(recording::ReplayArgs),
     /// Show a recording's streams, message counts, times and digests.
@@ -99,6 +101,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             ExitCode::from(1)
         }),
         Command::Daemon(args) => done(processes::daemon(args)),
+        Command::Arm(args) => done(arm::arm(args)),
         Command::Replay(args) => recording::replay(args),
         Command::Inspect(args) => recording::inspect(args),
         Command::Plan(args) => done(plan::plan(args)),

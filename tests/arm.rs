@@ -280,6 +280,8 @@ enum Fault {
     KillCoordinator,
     CutLink,
     KillNode,
+    /// Not a fault: the operator's `dallebot arm stop`, from the coordinator's machine.
+    ArmStop,
 }
 
 #[test]
@@ -288,7 +290,12 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
     let Some(lab) = Lab::new(1) else { return };
     let bound = HEARTBEAT_TIMEOUT + Config::default().braking_time() + ALLOWANCE;
     let mut links = Vec::new();
-    for fault in [Fault::KillCoordinator, Fault::CutLink, Fault::KillNode] {
+    for fault in [
+        Fault::KillCoordinator,
+        Fault::CutLink,
+        Fault::KillNode,
+        Fault::ArmStop,
+    ] {
         let daemons = lab.daemons("process");
         let mut run = in_ns(&lab.ns("a"), &["run", path_str(&lab.file)])
             .stdout(Stdio::null())
@@ -310,6 +317,21 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
                 // SAFETY: a plain kill of a process this test started.
                 unsafe { libc::kill(node as i32, libc::SIGKILL) };
             }
+            Fault::ArmStop => {
+                let o = in_ns(
+                    &lab.ns("a"),
+                    &["arm", "stop", "--descriptor", path_str(&lab.file)],
+                )
+                .output()
+                .unwrap();
+                assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+                let said = String::from_utf8_lossy(&o.stdout);
+                assert!(
+                    said.contains("machine `b`: stopped 1 arm bridge(s)"),
+                    "{said}"
+                );
+                assert!(said.contains("machine `a`: stopped 0"), "{said}");
+            }
         }
         lab.wait_journal(Duration::from_secs(10), |l| l["what"] == "finished");
         let lines = lab.journal_lines();
@@ -319,12 +341,21 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
             .iter()
             .find(|l| event_kind(l).is_some_and(|k| k.get("Stopped").is_some()))
             .unwrap_or_else(|| panic!("{fault:?}: no stop in {lines:?}"));
+        let (reason, cause, bound) = match fault {
+            // The stop is at once: only the braking and the hop to the arm's machine.
+            Fault::ArmStop => (
+                "Requested",
+                "stop requested by the operator",
+                bound - HEARTBEAT_TIMEOUT,
+            ),
+            _ => ("HeartbeatLost", "heartbeat", bound),
+        };
         assert_eq!(
-            stopped["detail"]["Event"]["kind"]["Stopped"]["reason"], "HeartbeatLost",
+            stopped["detail"]["Event"]["kind"]["Stopped"]["reason"], reason,
             "{fault:?}"
         );
         let took = (stopped["wall_ns"].as_u64().unwrap() as f64 - wall_ns(at) as f64) / 1e9;
-        eprintln!("{fault:?}: the arm at rest {took:.3} s after the fault (bound {bound:.3} s)");
+        eprintln!("{fault:?}: the arm at rest {took:.3} s after it (bound {bound:.3} s)");
         assert!(
             took > 0.0 && took <= bound,
             "{fault:?}: at rest {took:.3} s after the fault, the bound is {bound:.3} s"
@@ -333,7 +364,7 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
         assert_eq!(finished["detail"]["violations"], 0, "{fault:?}: {finished}");
         let abort = finished["detail"]["abort"].as_str().unwrap();
         assert!(
-            abort.contains("step 0") && abort.contains("heartbeat"),
+            abort.contains("step 0") && abort.contains(cause),
             "{fault:?}: {abort}"
         );
         // The fault is reported where someone is left to read it.
@@ -343,6 +374,21 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
                 let log = std::fs::read_to_string(lab.dir.path().join("b.log")).unwrap();
                 assert!(log.contains("dallebot-bridge: 0/5 steps"), "{log}");
                 assert!(log.contains("heartbeat stopped"), "{log}");
+            }
+            // The run goes on to its report, which shows the stop.
+            Fault::ArmStop => {
+                let out = run.wait_with_output().unwrap();
+                assert!(
+                    out.status.success(),
+                    "{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+                let report =
+                    std::fs::read_to_string(lab.dir.path().join("out/summary.txt")).unwrap();
+                assert!(
+                    report.contains("stop requested by the operator"),
+                    "{report}"
+                );
             }
             Fault::CutLink | Fault::KillNode => {
                 let out = run.wait_with_output().unwrap();
@@ -386,4 +432,74 @@ fn a_dead_coordinator_link_or_node_brakes_the_arm_to_rest_within_the_bound() {
             Vec::<PathBuf>::new()
         );
     }
+}
+
+#[test]
+fn a_real_robot_moves_only_when_confirmed_through_the_libfranka_path() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let journal = dir.path().join("journal.jsonl");
+    let out = dir.path().join("out");
+    let set = |k: &str, v: &str| format!("arm.{k}={v}");
+    let sets = [
+        set("backend", "franka"),
+        set("bridge", "process"),
+        // The stand-in libfranka of this build, with the simulated Panda as its plant.
+        set("address", "standin"),
+        set("realtime", "false"),
+        set("journal", path_str(&journal)),
+        format!("report.out={}", path_str(&out)),
+    ];
+    let args = |confirm: bool, record: &Path| {
+        let mut a = vec![
+            "run".to_string(),
+            path_str(&root().join("dataflow.yaml")).into(),
+            "--executor".into(),
+            "processes".into(),
+            "--record".into(),
+            path_str(record).into(),
+        ];
+        for s in &sets {
+            a.extend(["--set".into(), s.clone()]);
+        }
+        if confirm {
+            a.push("--confirm".into());
+        }
+        a
+    };
+    let run = |a: Vec<String>| {
+        Command::new(exe())
+            .args(a)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap()
+    };
+    // Not confirmed, no terminal to ask on: refused before anything starts.
+    let o = run(args(false, &dir.path().join("refused.mcap")));
+    assert_clear_failure(
+        &o,
+        &[
+            "not executed on the Panda at standin",
+            "--confirm",
+            "nothing moved",
+        ],
+    );
+    assert!(!journal.exists(), "a bridge was started");
+    // Confirmed: the shim, its bindings and the suction thread over the vacuum gripper,
+    // in a bridge process fed by the run's pulse.
+    let rec = dir.path().join("confirmed.mcap");
+    let o = run(args(true, &rec));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&journal)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let finished = lines.iter().find(|l| l["what"] == "finished").unwrap();
+    assert_eq!(finished["detail"]["steps_done"], 5, "{finished}");
+    assert_eq!(finished["detail"]["violations"], 0, "{finished}");
+    let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    assert!(summary.contains("franka"), "{summary}");
+    let o = dallebot(&["replay", path_str(&rec), "--check"]);
+    assert!(o.status.success(), "{}", stderr(&o));
 }

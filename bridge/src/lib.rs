@@ -22,6 +22,8 @@ pub mod robot;
 pub mod rt;
 pub mod sample;
 pub mod sim;
+#[cfg(not(feature = "libfranka"))]
+pub mod standin_plant;
 pub mod stats;
 pub mod suction;
 pub mod trace;

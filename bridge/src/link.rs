@@ -27,11 +27,10 @@ pub struct Order {
     pub config: Config,
 }
 
-/// The dataflow's heartbeat count, and whether an operator asked the arm to stop.
+/// The dataflow's heartbeat count.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Beat {
     pub count: u64,
-    pub stop: bool,
 }
 
 /// How an execution ended, as the bridge saw it.

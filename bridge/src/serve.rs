@@ -100,9 +100,9 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
         }
     };
     let heartbeat = Arc::new(AtomicU64::new(first.count));
-    let stop = Arc::new(AtomicBool::new(first.stop));
+    let stop = Arc::new(AtomicBool::new(false));
     let over = Arc::new(AtomicBool::new(false));
-    follow_beats(end.clone(), heartbeat.clone(), stop.clone(), over.clone());
+    follow_beats(end.clone(), heartbeat.clone(), over.clone());
     let mut arm: Box<dyn ArmOfOrder> = match backend.name.as_str() {
         "sim" => {
             let mut sim = SimPanda::new(config.home, SimPanda::objects_of(&plan));
@@ -116,6 +116,12 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
             let Some(address) = &backend.address else {
                 return refuse("the franka backend needs the robot's address".into());
             };
+            // A build against the stand-in drives the simulated Panda through it.
+            #[cfg(not(feature = "libfranka"))]
+            let plant = (address == dallebot_bridge::standin_plant::ADDRESS).then(|| {
+                let sim = SimPanda::new(config.home, SimPanda::objects_of(&plan));
+                standin::Plant::install(sim, config.tool_offset)
+            });
             match super::franka_arm(
                 address,
                 &config,
@@ -126,7 +132,14 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
                 Ok(mut arm) => {
                     arm.heartbeat = heartbeat.clone();
                     arm.stop = stop.clone();
-                    Box::new(arm)
+                    #[cfg(not(feature = "libfranka"))]
+                    let arm: Box<dyn ArmOfOrder> = match plant {
+                        Some(plant) => Box::new(standin::Through { arm, plant }),
+                        None => Box::new(arm),
+                    };
+                    #[cfg(feature = "libfranka")]
+                    let arm: Box<dyn ArmOfOrder> = Box::new(arm);
+                    arm
                 }
                 Err(e) => return refuse(format!("{e:#}")),
             }
@@ -231,22 +244,60 @@ impl ArmOfOrder for dallebot_bridge::franka::FrankaArm {
     }
 }
 
-/// Keeps the heartbeat and the stop request as the node's latest beat says, until `over`.
-fn follow_beats(
-    end: Arc<BridgeEnd>,
-    heartbeat: Arc<AtomicU64>,
-    stop: Arc<AtomicBool>,
-    over: Arc<AtomicBool>,
-) {
+/// The stand-in's simulated plant, installed for one order.
+#[cfg(not(feature = "libfranka"))]
+mod standin {
+    use super::{ArmOfOrder, Config, Finished, Outcome};
+    use dallebot_bridge::franka::FrankaArm;
+    use dallebot_bridge::robot::Arm;
+    use dallebot_bridge::sim::SimPanda;
+    use dallebot_bridge::standin_plant::SimPlant;
+    use std::sync::Arc;
+
+    pub struct Plant {
+        plant: Arc<SimPlant>,
+        installed: dallebot_franka::standin::Installed,
+    }
+
+    impl Plant {
+        pub fn install(mut sim: SimPanda, tool_offset: f64) -> Plant {
+            sim.record_trace();
+            let plant = Arc::new(SimPlant::new(sim, tool_offset));
+            let installed = dallebot_franka::standin::install(plant.clone());
+            Plant { plant, installed }
+        }
+    }
+
+    /// The libfranka backend driving the simulated plant.
+    pub struct Through {
+        pub arm: FrankaArm,
+        pub plant: Plant,
+    }
+
+    impl ArmOfOrder for Through {
+        fn as_arm(&mut self) -> &mut dyn Arm {
+            &mut self.arm
+        }
+
+        fn finish(self: Box<Self>, backend: &str, outcome: Outcome, config: &Config) -> Finished {
+            let Through { arm, plant } = *self;
+            drop(arm);
+            drop(plant.installed);
+            let sim = Arc::try_unwrap(plant.plant)
+                .ok()
+                .expect("the stand-in let go of its plant")
+                .into_sim();
+            Box::new(sim).finish(backend, outcome, config)
+        }
+    }
+}
+
+/// Keeps the heartbeat as the node's latest beat says, until `over`.
+fn follow_beats(end: Arc<BridgeEnd>, heartbeat: Arc<AtomicU64>, over: Arc<AtomicBool>) {
     std::thread::spawn(move || {
         while !over.load(Ordering::Relaxed) {
             match end.next_beat(Duration::from_millis(20)) {
-                Ok(Some(Beat { count, stop: asked })) => {
-                    heartbeat.store(count, Ordering::Release);
-                    if asked {
-                        stop.store(true, Ordering::Relaxed);
-                    }
-                }
+                Ok(Some(Beat { count })) => heartbeat.store(count, Ordering::Release),
                 Ok(None) => {}
                 // The link is broken: the heartbeat stops here, and the arm brakes.
                 Err(e) => {

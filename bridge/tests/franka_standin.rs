@@ -4,72 +4,18 @@
 
 use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::execute;
-use dallebot_bridge::franka::{FrankaArm, ee_matrix, tip_pose};
-use dallebot_bridge::robot::Arm;
+use dallebot_bridge::franka::FrankaArm;
 use dallebot_bridge::sim::SimPanda;
+use dallebot_bridge::standin_plant::SimPlant;
 use dallebot_bridge::suction::{FrankaVacuum, SuctionThread};
-use dallebot_franka::standin::{self, Plant};
+use dallebot_franka::standin;
 use dallebot_franka::{ErrorKind, Robot, VacuumGripper};
 use dallebot_types::{Plan, PlanStep, Pose3};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const OFFSET: f64 = 0.02;
-
-struct SimPlant {
-    state: Mutex<PlantState>,
-}
-
-struct PlantState {
-    sim: SimPanda,
-    suction: bool,
-    in_motion: bool,
-    next: u32,
-    deadline: Instant,
-}
-
-impl Plant for SimPlant {
-    fn read_pose(&self) -> [f64; 16] {
-        ee_matrix(self.state.lock().unwrap().sim.pose(), OFFSET)
-    }
-
-    fn command(&self, pose: &[f64; 16], finished: bool) -> Result<u64, String> {
-        let mut s = self.state.lock().unwrap();
-        if !s.in_motion {
-            s.sim.begin().map_err(|e| e.to_string())?;
-            s.in_motion = true;
-            s.next = 0;
-            s.deadline = Instant::now();
-        }
-        let tip = tip_pose(pose, OFFSET, s.sim.pose()[3]);
-        let (suction, periods) = (s.suction, s.next);
-        let accepted = s.sim.accept(tip, suction, periods);
-        if accepted.is_err() || finished {
-            s.in_motion = false;
-        }
-        accepted.map_err(|e| e.to_string())?;
-        s.next = s.sim.next_periods();
-        // Paced at 1 kHz, as the robot is: the vacuum gripper's thread runs in wall time.
-        s.deadline += Duration::from_millis(periods as u64);
-        let wait = s.deadline.saturating_duration_since(Instant::now());
-        drop(s);
-        std::thread::sleep(wait);
-        Ok(1)
-    }
-
-    fn recover(&self) -> bool {
-        self.state.lock().unwrap().sim.recover().is_ok()
-    }
-
-    fn suction(&self, on: bool) {
-        self.state.lock().unwrap().suction = on;
-    }
-
-    fn vacuum(&self) -> bool {
-        self.state.lock().unwrap().sim.vacuum()
-    }
-}
 
 fn plan() -> Plan {
     Plan {
@@ -111,15 +57,7 @@ fn run(robot_error_at: Option<u64>) -> (dallebot_bridge::execute::Outcome, SimPa
     if let Some(at) = robot_error_at {
         sim.faults.robot_errors = vec![at];
     }
-    let plant = Arc::new(SimPlant {
-        state: Mutex::new(PlantState {
-            sim,
-            suction: false,
-            in_motion: false,
-            next: 0,
-            deadline: Instant::now(),
-        }),
-    });
+    let plant = Arc::new(SimPlant::new(sim, OFFSET));
     let installed = standin::install(plant.clone());
     let robot = Robot::connect("standin", false).expect("the stand-in connects with a plant");
     let gripper = VacuumGripper::connect("standin").unwrap();
@@ -144,13 +82,10 @@ fn run(robot_error_at: Option<u64>) -> (dallebot_bridge::execute::Outcome, SimPa
     heart.join().unwrap();
     drop(arm);
     drop(installed);
-    let state = Arc::try_unwrap(plant)
+    let plant = Arc::try_unwrap(plant)
         .ok()
-        .expect("the plant is no longer shared")
-        .state
-        .into_inner()
-        .unwrap();
-    (outcome, state.sim)
+        .expect("the plant is no longer shared");
+    (outcome, plant.into_sim())
 }
 
 fn assert_placed(sim: &SimPanda) {

@@ -1,5 +1,6 @@
 //! The subcommands of `dallebot`, one module each; `main` only parses and dispatches.
 
+pub mod arm;
 pub mod complete;
 pub mod dataflow;
 pub mod figures;

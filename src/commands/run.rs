@@ -39,6 +39,11 @@ pub struct RunArgs {
     /// With several machines: the one this command runs on (default: the first).
     #[arg(long)]
     machine: Option<String>,
+    /// Let a real robot execute the plans of this run without asking (sets `confirm` on
+    /// every arm node). Without it, a Panda moves only after a yes at the prompt, which
+    /// an in-process run on a terminal shows.
+    #[arg(long)]
+    confirm: bool,
     #[command(flatten)]
     tls: TlsArgs,
 }
@@ -51,6 +56,16 @@ enum Executor {
 
 pub fn run(args: RunArgs) -> Result<()> {
     let mut df = load(&args.file, &args.set)?;
+    if args.confirm {
+        let mut set = args.set.clone();
+        set.extend(
+            df.nodes
+                .iter()
+                .filter(|n| n.spec.name == "bridge")
+                .map(|n| format!("{}.confirm=true", n.id)),
+        );
+        df = load(&args.file, &set)?;
+    }
     if let Some(seed) = args.seed {
         df.seed = seed;
     }

@@ -4,6 +4,7 @@
 //! coordinator, and a deployment as a whole like a descriptor. A run whose coordinator
 //! goes away (its liveliness token is gone) is stopped here, nodes and shared memory.
 
+use super::arm_stop::{arm_stop_key, arm_stopped_key, stop_local_arms};
 use super::auth::{AuthFile, Role, access_control};
 use super::control::{
     Envelope, FromDaemon, ToDaemon, ToNode, coordinator_token, daemon_commands_key,
@@ -88,6 +89,18 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
         let Ok(Some((key, bytes))) = commands.recv_timeout(POLL) else {
             continue;
         };
+        if key == arm_stop_key(machine) {
+            let stopped = stop_local_arms();
+            eprintln!(
+                "daemon `{machine}`: an arm stop came over the network; stopped {} arm bridge(s) of this host",
+                stopped.len()
+            );
+            let _ = daemon.net.put(
+                &arm_stopped_key(machine),
+                stopped.len().to_string().into_bytes(),
+            );
+            continue;
+        }
         if let Err(e) = daemon.take(&key, &bytes) {
             eprintln!("daemon `{machine}`: refused a command on `{key}`: {e}");
         }

@@ -16,6 +16,7 @@
 //! with several it deploys to each machine's `dallebot daemon` over zenoh and watches their
 //! liveliness: a machine that stops answering is reported within two seconds.
 
+mod arm_stop;
 mod auth;
 pub mod control;
 mod daemon;
@@ -29,6 +30,7 @@ mod node;
 pub mod placement;
 mod run_id;
 
+pub use arm_stop::{stop_local_arms, stop_remote_arms};
 pub use auth::{AuthFile, Role, role_tls};
 pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};

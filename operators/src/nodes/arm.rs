@@ -34,6 +34,14 @@ struct ProcessBridge {
     program: PathBuf,
     args: Vec<String>,
     backend: String,
+    /// A real robot's: its plans run only when confirmed (`confirm`, or a yes at the prompt).
+    robot: Option<Robot>,
+}
+
+/// A real robot, and whether its plans are confirmed ahead.
+struct Robot {
+    address: String,
+    confirmed: bool,
 }
 
 struct ArmNode {
@@ -58,6 +66,9 @@ impl Operator for ArmNode {
                 finished
             }
             Bridge::Process(bridge) => {
+                if let Some(robot) = &bridge.robot {
+                    robot.confirm(&plan)?;
+                }
                 let pulse = ctx.pulse().ok_or_else(|| {
                     failed("a bridge process needs the run's pulse for its heartbeat, and this runtime beats none")
                 })?;
@@ -69,7 +80,6 @@ impl Operator for ArmNode {
                 };
                 let mut beat = || Beat {
                     count: pulse.count(),
-                    stop: false,
                 };
                 let mut sent: Result<(), OperatorError> = Ok(());
                 let result = bridge_process.execute(&order, &mut beat, &mut |o| {
@@ -196,6 +206,65 @@ impl Streams {
     }
 }
 
+impl Robot {
+    /// Passes when the plan may run: confirmed ahead, or a yes from the operator at the
+    /// terminal after seeing its steps. Anything else refuses it, before anything moves.
+    fn confirm(&self, plan: &Plan) -> Result<(), OperatorError> {
+        use std::io::{BufRead, IsTerminal, Write};
+        if self.confirmed {
+            return Ok(());
+        }
+        let refused = |why: &str| {
+            failed(format!(
+                "the plan of {} steps was not executed on the Panda at {}: {why}; nothing moved. Review the plan (`dallebot plan` writes it) and run with --confirm, or run in-process on a terminal to be asked",
+                plan.steps.len(),
+                self.address
+            ))
+        };
+        if !(std::io::stdin().is_terminal() && std::io::stderr().is_terminal()) {
+            return Err(refused(
+                "a real robot moves only after an explicit confirmation, and there is no terminal to ask on",
+            ));
+        }
+        let mut err = std::io::stderr().lock();
+        let _ = writeln!(err, "\nThe plan for the Panda at {}:", self.address);
+        for (k, step) in plan.steps.iter().enumerate() {
+            let (a, b) = (step.pick, step.place);
+            let _ = writeln!(
+                err,
+                "  {}. {}{}: from ({:.3}, {:.3}, {:.3}) m to ({:.3}, {:.3}, {:.3}) m, turning {:.1} degrees",
+                k + 1,
+                plan.label(step.object),
+                if step.intermediate {
+                    " (out of the way)"
+                } else {
+                    ""
+                },
+                a.x,
+                a.y,
+                a.z,
+                b.x,
+                b.y,
+                b.z,
+                (b.yaw - a.yaw).to_degrees()
+            );
+        }
+        let _ = write!(
+            err,
+            "Execute these {} steps? Type yes to move the arm: ",
+            plan.steps.len()
+        );
+        let _ = err.flush();
+        let mut answer = String::new();
+        let _ = std::io::stdin().lock().read_line(&mut answer);
+        if answer.trim().eq_ignore_ascii_case("yes") {
+            Ok(())
+        } else {
+            Err(refused("the operator did not answer yes"))
+        }
+    }
+}
+
 impl ProcessBridge {
     fn command(&self) -> std::process::Command {
         let mut command = std::process::Command::new(&self.program);
@@ -310,6 +379,7 @@ pub(super) fn register(r: &mut Registry) {
             param("cpu", Int, Some("-1"), "bridge process: pin the control loop to this CPU (-1: no pinning)").within(-1.0, 1023.0),
             param("realtime", Bool, Some("true"), "franka: insist on realtime scheduling (libfranka's kEnforce); false only for trying out, never next to people"),
             param("heartbeat_timeout", Float, Some("0.5"), "bridge process: the arm brakes when the run's pulse has not advanced for this long, seconds").within(0.05, 5.0),
+            param("confirm", Bool, Some("false"), "franka: execute plans without asking (`dallebot run --confirm` sets it); without it a plan runs only after a yes at the prompt of an in-process run on a terminal"),
             param("journal", Text, Some(""), "bridge process: append what happens (JSON lines, wall-clock times) to this file on the arm's machine"),
             param("bridge_exe", Text, Some(""), "bridge process: the `dallebot-bridge` program; empty: the one beside this program, else the one on PATH"),
             param("config", Text, Some(""), "bridge settings file (JSON, the README's bridge settings); empty for the defaults"),
@@ -363,8 +433,13 @@ fn process_bridge(
     backend: &str,
 ) -> Result<ProcessBridge, OperatorError> {
     let mut args = vec!["serve".to_string(), "--backend".into(), backend.into()];
+    let mut robot = None;
     if backend == "franka" {
         let address = p.text("address")?;
+        robot = Some(Robot {
+            address: address.into(),
+            confirmed: p.bool("confirm")?,
+        });
         if address.is_empty() {
             return Err(param_err(
                 "address",
@@ -403,5 +478,6 @@ fn process_bridge(
         program,
         args,
         backend: backend.into(),
+        robot,
     })
 }
