@@ -517,7 +517,7 @@ fn deploy_message(run: &str, a_router: &str, text: &str) -> serde_json::Value {
         "placement": {"coordinator": "a"}, "router": [a_router],
     });
     serde_json::json!({
-        "protocol": 2, "run": run, "sender": "coordinator",
+        "protocol": dallebot::process::control::PROTOCOL, "run": run, "sender": "coordinator",
         "body": {"kind": "deploy", "launch": launch, "descriptor": text},
     })
 }
@@ -866,7 +866,7 @@ fn roles_keep_to_their_keys(
     };
     let run_id = key.split('/').nth(1).unwrap().to_owned();
     let command = |kind: &str| {
-        serde_json::json!({"protocol": 2, "run": run_id, "sender": "coordinator", "body": {"kind": kind}})
+        serde_json::json!({"protocol": dallebot::process::control::PROTOCOL, "run": run_id, "sender": "coordinator", "body": {"kind": kind}})
             .to_string()
             .into_bytes()
     };
@@ -877,7 +877,7 @@ fn roles_keep_to_their_keys(
                 .unwrap();
         }
     }
-    let failed = serde_json::json!({"protocol": 2, "run": run_id, "sender": "b",
+    let failed = serde_json::json!({"protocol": dallebot::process::control::PROTOCOL, "run": run_id, "sender": "b",
         "body": {"kind": "failed", "error": "forged"}});
     forger
         .put(

@@ -23,6 +23,7 @@ fn processes(df: &Dataflow) -> Result<dallebot::executor::RunReport, dallebot::e
             machine: None,
             tls: None,
             auth: None,
+            confirmed: false,
         },
         None,
     )

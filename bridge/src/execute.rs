@@ -149,6 +149,8 @@ fn control_observed(
     let (events, trajectory) = (&mut handles.events, &mut handles.trajectory);
     std::thread::scope(|s| {
         let drain = s.spawn(|| {
+            // Not at the loop's priority nor on its CPU, which it would inherit.
+            crate::rt::relax();
             let mut seen = Vec::new();
             loop {
                 // Read the flag first: what the motion pushed before it ended is drained
@@ -167,10 +169,22 @@ fn control_observed(
                 std::thread::sleep(DRAIN_PERIOD);
             }
         });
-        let result = arm.control(generator);
-        over.store(true, std::sync::atomic::Ordering::Release);
+        let result = {
+            // Set however the motion ends, a panic included: the drain must end too.
+            let _over = Over(&over);
+            arm.control(generator)
+        };
         (result, drain.join().expect("the observer's thread"))
     })
+}
+
+/// Sets its flag when dropped.
+struct Over<'a>(&'a std::sync::atomic::AtomicBool);
+
+impl Drop for Over<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
+    }
 }
 
 /// Executes a plan that passed validation (with the same settings).

@@ -11,7 +11,7 @@
 use crate::config::Config;
 use crate::execute::{Observed, Outcome};
 use crate::plots::Series;
-use crate::sim::SimObject;
+use crate::sim::{SimObject, SimPanda};
 use dallebot_shm::ipc::{Domain, Publisher, StreamShape, Subscriber, TransportError};
 use dallebot_shm::wire::WireEvent;
 use dallebot_shm::{Envelope, Payload, Time};
@@ -47,6 +47,24 @@ pub struct Finished {
     /// Commands the simulator found beyond the Panda's limits (0 for a robot, which
     /// reports them as errors itself).
     pub violations: usize,
+    /// Reports the bridge could not send while the arm moved (the node fell far behind):
+    /// the events and the trajectory the node received have gaps.
+    pub reports_lost: u64,
+}
+
+impl Finished {
+    /// What the simulator that executed `outcome` can tell.
+    pub fn simulated(backend: &str, outcome: Outcome, sim: &mut SimPanda) -> Finished {
+        let trace = sim.trace.take().unwrap_or_default();
+        Finished {
+            backend: backend.into(),
+            outcome,
+            series: crate::plots::series(&trace, 20),
+            objects: std::mem::take(&mut sim.objects),
+            violations: sim.violations.len(),
+            reports_lost: 0,
+        }
+    }
 }
 
 /// From the bridge to the node.
@@ -112,6 +130,8 @@ pub enum LinkError {
     Connect(Duration),
     #[error("the bridge process sent what is not a report: {0}")]
     Protocol(String),
+    #[error("the bridge refused the order: {0}; nothing moved")]
+    Refused(String),
 }
 
 fn message<P: Payload>(stream: &str, seq: u64, payload: &P) -> Result<WireEvent, LinkError> {
@@ -138,13 +158,36 @@ fn decode<P: Payload>(event: WireEvent) -> Result<Option<P>, LinkError> {
 pub struct BridgeProcess {
     child: Child,
     link: String,
-    // Declared before the domain: ports close before their node.
+    /// Taken (closed) before the namespace is removed.
+    ports: Option<NodePorts>,
+    /// How long, once the node stops beating, the bridge may take to brake and end.
+    end_wait: Duration,
+}
+
+struct NodePorts {
     order: Publisher,
     beat: Publisher,
     report: Subscriber,
     finished: Subscriber,
-    beats: u64,
     _domain: Domain,
+}
+
+impl NodePorts {
+    fn open(link: &str) -> Result<NodePorts, LinkError> {
+        let domain = Domain::open(link, "arm")?;
+        Ok(NodePorts {
+            order: domain.publisher(ORDER, shape(LARGE, 2))?,
+            beat: domain.overwriting_publisher(BEAT, shape(64, 16))?,
+            report: domain.subscriber(
+                REPORT,
+                REPORT,
+                Report::TYPE_NAME,
+                shape(SMALL, REPORT_DEPTH),
+            )?,
+            finished: domain.subscriber(FINISHED, FINISHED, Report::TYPE_NAME, shape(LARGE, 2))?,
+            _domain: domain,
+        })
+    }
 }
 
 /// How long a bridge process has to connect (a realtime set-up may lock much memory).
@@ -157,99 +200,129 @@ impl BridgeProcess {
     /// waits until it is connected.
     pub fn spawn(mut command: Command) -> Result<BridgeProcess, LinkError> {
         let link = new_link_id();
-        let domain = Domain::open(&link, "arm")?;
-        let order = domain.publisher(ORDER, shape(LARGE, 2))?;
-        let beat = domain.overwriting_publisher(BEAT, shape(64, 16))?;
-        let report = domain.subscriber(
-            REPORT,
-            REPORT,
-            Report::TYPE_NAME,
-            shape(SMALL, REPORT_DEPTH),
-        )?;
-        let finished = domain.subscriber(FINISHED, FINISHED, Report::TYPE_NAME, shape(LARGE, 2))?;
+        let ports = NodePorts::open(&link).inspect_err(|_| {
+            let _ = Domain::remove(&link);
+        })?;
         let program = command.get_program().to_string_lossy().into_owned();
-        let mut child = command
+        let child = command
             .arg("--link")
             .arg(&link)
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())
-            .spawn()
-            .map_err(|e| LinkError::Spawn {
-                program,
-                error: e.to_string(),
-            })?;
-        // The bridge opens its report publisher once its own subscribers are connected.
+            .spawn();
+        let child = match child {
+            Ok(child) => child,
+            Err(e) => {
+                drop(ports);
+                let _ = Domain::remove(&link);
+                return Err(LinkError::Spawn {
+                    program,
+                    error: e.to_string(),
+                });
+            }
+        };
+        let mut bridge = BridgeProcess {
+            child,
+            link,
+            ports: Some(ports),
+            end_wait: Duration::from_secs(5),
+        };
+        // The bridge opens its report publishers once its own subscribers are connected.
         let deadline = Instant::now() + CONNECT_TIMEOUT;
         loop {
-            if let Some(status) = child.try_wait().ok().flatten() {
-                let _ = Domain::remove(&link);
+            if let Some(status) = bridge.child.try_wait().ok().flatten() {
                 return Err(LinkError::Exited { status });
             }
-            match report
+            let ports = bridge.ports();
+            let connected = ports
+                .report
                 .connect(Duration::from_millis(20))
-                .and_then(|()| finished.connect(Duration::from_millis(20)))
-            {
-                Ok(()) => break,
+                .and_then(|()| ports.finished.connect(Duration::from_millis(20)));
+            match connected {
+                Ok(()) => return Ok(bridge),
                 Err(_) if Instant::now() < deadline => {}
                 Err(_) => {
-                    let _ = child.kill();
-                    let _ = child.wait();
-                    let _ = Domain::remove(&link);
+                    let _ = bridge.child.kill();
                     return Err(LinkError::Connect(CONNECT_TIMEOUT));
                 }
             }
         }
-        Ok(BridgeProcess {
-            child,
-            link,
-            order,
-            beat,
-            report,
-            finished,
-            beats: 0,
-            _domain: domain,
-        })
     }
 
-    /// The link's namespace id (the bridge's journal and log name it).
-    pub fn link(&self) -> &str {
-        &self.link
+    fn ports(&self) -> &NodePorts {
+        self.ports.as_ref().expect("the ports live until dropped")
     }
 
-    /// Sends the order, then passes `beat()` on every [`BEAT_PERIOD`] and hands each
-    /// report to `observe` until the bridge says how the execution ended.
+    /// Sends the order, then from a thread of its own the count of `pulse` every
+    /// [`BEAT_PERIOD`] (so that a slow consumer of what `observe` sends never stops the
+    /// heartbeat), and hands each report to `observe` until the bridge says how the
+    /// execution ended.
     pub fn execute(
         &mut self,
         order: &Order,
-        beat: &mut dyn FnMut() -> Beat,
+        pulse: &(dyn Fn() -> u64 + Sync),
         observe: &mut dyn FnMut(Observed),
     ) -> Result<Finished, LinkError> {
-        self.order.send(&message(ORDER, 0, order)?)?;
+        self.end_wait = Duration::from_secs_f64(
+            order.config.heartbeat_timeout + order.config.braking_time() + 2.0,
+        );
+        let ports = self.ports.as_ref().expect("the ports live until dropped");
+        ports.order.send(&message(ORDER, 0, order)?)?;
+        let over = std::sync::atomic::AtomicBool::new(false);
+        let child = &mut self.child;
+        std::thread::scope(|s| {
+            let beating = s.spawn(|| {
+                let mut seq = 0;
+                while !over.load(std::sync::atomic::Ordering::Relaxed) {
+                    let beat = message(BEAT, seq, &Beat { count: pulse() })?;
+                    ports.beat.send(&beat)?;
+                    seq += 1;
+                    std::thread::sleep(BEAT_PERIOD);
+                }
+                Ok::<(), LinkError>(())
+            });
+            let result = Self::follow(ports, child, observe, &beating);
+            over.store(true, std::sync::atomic::Ordering::Relaxed);
+            let beaten = beating.join().expect("the heartbeat's thread");
+            result.and_then(|finished| beaten.map(|()| finished))
+        })
+    }
+
+    /// Reports until the last; a heartbeat that broke ends it (the bridge brakes).
+    fn follow(
+        ports: &NodePorts,
+        child: &mut Child,
+        observe: &mut dyn FnMut(Observed),
+        beating: &std::thread::ScopedJoinHandle<'_, Result<(), LinkError>>,
+    ) -> Result<Finished, LinkError> {
         loop {
-            self.beat.send(&message(BEAT, self.beats, &beat())?)?;
-            self.beats += 1;
             // The last report comes after all the others: those still queued go first.
-            let last = self.last_report()?;
-            self.take_reports(observe)?;
+            let last = Self::last_report(ports)?;
+            Self::take_reports(ports, observe)?;
             if let Some(result) = last {
                 return result;
             }
-            if let Some(status) = self.child.try_wait().ok().flatten() {
+            if let Some(status) = child.try_wait().ok().flatten() {
                 // What it sent before it ended is still queued.
-                let last = self.last_report()?;
-                self.take_reports(observe)?;
+                let last = Self::last_report(ports)?;
+                Self::take_reports(ports, observe)?;
                 return last.unwrap_or(Err(LinkError::Exited { status }));
+            }
+            if beating.is_finished() {
+                return Err(LinkError::Protocol(
+                    "the heartbeat to the bridge broke off".into(),
+                ));
             }
             std::thread::sleep(BEAT_PERIOD);
         }
     }
 
     /// How the execution ended, if the bridge has said so.
-    fn last_report(&self) -> Result<Option<Result<Finished, LinkError>>, LinkError> {
-        match self.finished.try_recv()? {
+    fn last_report(ports: &NodePorts) -> Result<Option<Result<Finished, LinkError>>, LinkError> {
+        match ports.finished.try_recv()? {
             Some(event) => Ok(decode::<Report>(event)?.map(|report| match report {
                 Report::Finished(f) => Ok(*f),
-                Report::Failed(why) => Err(LinkError::Protocol(why)),
+                Report::Failed(why) => Err(LinkError::Refused(why)),
                 Report::Observed(_) => Err(LinkError::Protocol(
                     "an event where the end was expected".into(),
                 )),
@@ -258,8 +331,8 @@ impl BridgeProcess {
         }
     }
 
-    fn take_reports(&self, observe: &mut dyn FnMut(Observed)) -> Result<(), LinkError> {
-        while let Some(event) = self.report.try_recv()? {
+    fn take_reports(ports: &NodePorts, observe: &mut dyn FnMut(Observed)) -> Result<(), LinkError> {
+        while let Some(event) = ports.report.try_recv()? {
             match decode::<Report>(event)? {
                 Some(Report::Observed(o)) => observe(o),
                 Some(_) => {
@@ -272,20 +345,19 @@ impl BridgeProcess {
     }
 }
 
-/// How long the node waits, once the heartbeat stopped, for its bridge to brake and end.
-const END_WAIT: Duration = Duration::from_secs(5);
-
 impl Drop for BridgeProcess {
     fn drop(&mut self) {
         // Never killed: without beats it brakes by itself, and a killed bridge could not.
-        let deadline = Instant::now() + END_WAIT;
-        while Instant::now() < deadline {
-            if self.child.try_wait().ok().flatten().is_some() {
-                let _ = Domain::remove(&self.link);
+        let deadline = Instant::now() + self.end_wait;
+        while self.child.try_wait().ok().flatten().is_none() {
+            if Instant::now() > deadline {
+                // Still braking or stuck: its own end removes the link's memory.
                 return;
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+        drop(self.ports.take());
+        let _ = Domain::remove(&self.link);
     }
 }
 

@@ -44,3 +44,23 @@ pub fn prepare(priority: i32, cpu: Option<usize>) -> Vec<String> {
     }
     warnings
 }
+
+/// Undoes on the calling thread what [`prepare`] set on the thread that created it: normal
+/// scheduling on every CPU (for the helper threads a realtime thread starts).
+pub fn relax() {
+    // SAFETY: plain libc calls on the calling thread with valid arguments.
+    unsafe {
+        let param = libc::sched_param { sched_priority: 0 };
+        libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let cpus = libc::sysconf(libc::_SC_NPROCESSORS_CONF).clamp(1, libc::CPU_SETSIZE as i64);
+        for cpu in 0..cpus as usize {
+            libc::CPU_SET(cpu, &mut set);
+        }
+        libc::pthread_setaffinity_np(
+            libc::pthread_self(),
+            std::mem::size_of::<libc::cpu_set_t>(),
+            &set,
+        );
+    }
+}

@@ -2,7 +2,6 @@
 //! (realtime set-up, memory locked) with the node's heartbeat as the watchdog's.
 
 use anyhow::{Context, Result};
-use dallebot_bridge::config::Config;
 use dallebot_bridge::execute::{Observed, Outcome, execute_observed};
 use dallebot_bridge::link::{Beat, BridgeEnd, Finished, Order, Report};
 use dallebot_bridge::robot::Arm;
@@ -90,16 +89,18 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
     if let Err(e) = config.check() {
         return refuse(e.to_string());
     }
-    // Nothing moves before the dataflow beats.
-    let first = match end.next_beat(ORDER_TIMEOUT)? {
-        Some(beat) => beat,
-        None => {
-            return refuse(format!(
-                "no heartbeat from the arm node within {ORDER_TIMEOUT:?}"
-            ));
-        }
+    // Fed by a dataflow, the watchdog is never off.
+    if config.heartbeat_timeout == 0.0 {
+        return refuse("`heartbeat_timeout` is 0 (off): an arm driven from a dataflow must stop when the run does".into());
+    }
+    // Nothing moves before the run's pulse is seen to advance.
+    let Some(count) = advancing_beat(&end, config.heartbeat_timeout)? else {
+        return refuse(
+            "the run's pulse did not advance after the order: the run is gone, or the link to it"
+                .into(),
+        );
     };
-    let heartbeat = Arc::new(AtomicU64::new(first.count));
+    let heartbeat = Arc::new(AtomicU64::new(count));
     let stop = Arc::new(AtomicBool::new(false));
     let over = Arc::new(AtomicBool::new(false));
     follow_beats(end.clone(), heartbeat.clone(), over.clone());
@@ -168,7 +169,8 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
     };
     let outcome = execute_observed(plan, &config, arm.as_arm(), &mut observer);
     over.store(true, Ordering::Relaxed);
-    let finished = arm.finish(&backend.name, outcome, &config);
+    let mut finished = arm.finish(&backend.name, outcome);
+    finished.reports_lost = lost.load(Ordering::Relaxed);
     let summary = summary(&finished.outcome, finished.violations);
     log(&summary);
     note(
@@ -179,7 +181,7 @@ pub fn serve(link: &str, backend: &Backend, journal: Option<&Path>) -> Result<Ex
             "steps": finished.outcome.steps,
             "abort": finished.outcome.abort.as_ref().map(|a| a.to_string()),
             "violations": finished.violations,
-            "reports_lost": lost.load(Ordering::Relaxed),
+            "reports_lost": finished.reports_lost,
         }),
     );
     let ok = finished.outcome.ok() && finished.violations == 0;
@@ -205,10 +207,27 @@ fn summary(outcome: &Outcome, violations: usize) -> String {
     s
 }
 
+/// The first beat whose count differs from the one before it, within twice the
+/// heartbeat timeout of the first (which may take [`ORDER_TIMEOUT`]): the run is alive now.
+fn advancing_beat(end: &BridgeEnd, heartbeat_timeout: f64) -> Result<Option<u64>> {
+    let Some(first) = end.next_beat(ORDER_TIMEOUT)? else {
+        return Ok(None);
+    };
+    let deadline = Instant::now() + Duration::from_secs_f64(2.0 * heartbeat_timeout);
+    while Instant::now() < deadline {
+        if let Some(beat) = end.next_beat(Duration::from_millis(20))?
+            && beat.count != first.count
+        {
+            return Ok(Some(beat.count));
+        }
+    }
+    Ok(None)
+}
+
 /// The arm an order runs on, with what it can tell of the execution afterwards.
 trait ArmOfOrder {
     fn as_arm(&mut self) -> &mut dyn Arm;
-    fn finish(self: Box<Self>, backend: &str, outcome: Outcome, config: &Config) -> Finished;
+    fn finish(self: Box<Self>, backend: &str, outcome: Outcome) -> Finished;
 }
 
 impl ArmOfOrder for SimPanda {
@@ -216,15 +235,8 @@ impl ArmOfOrder for SimPanda {
         self
     }
 
-    fn finish(mut self: Box<Self>, backend: &str, outcome: Outcome, _: &Config) -> Finished {
-        let trace = self.trace.take().unwrap_or_default();
-        Finished {
-            backend: backend.into(),
-            outcome,
-            series: dallebot_bridge::plots::series(&trace, 20),
-            objects: std::mem::take(&mut self.objects),
-            violations: self.violations.len(),
-        }
+    fn finish(mut self: Box<Self>, backend: &str, outcome: Outcome) -> Finished {
+        Finished::simulated(backend, outcome, &mut self)
     }
 }
 
@@ -233,13 +245,14 @@ impl ArmOfOrder for dallebot_bridge::franka::FrankaArm {
         self
     }
 
-    fn finish(self: Box<Self>, backend: &str, outcome: Outcome, _: &Config) -> Finished {
+    fn finish(self: Box<Self>, backend: &str, outcome: Outcome) -> Finished {
         Finished {
             backend: backend.into(),
             outcome,
             series: Default::default(),
             objects: Vec::new(),
             violations: 0,
+            reports_lost: 0,
         }
     }
 }
@@ -247,7 +260,7 @@ impl ArmOfOrder for dallebot_bridge::franka::FrankaArm {
 /// The stand-in's simulated plant, installed for one order.
 #[cfg(not(feature = "libfranka"))]
 mod standin {
-    use super::{ArmOfOrder, Config, Finished, Outcome};
+    use super::{ArmOfOrder, Finished, Outcome};
     use dallebot_bridge::franka::FrankaArm;
     use dallebot_bridge::robot::Arm;
     use dallebot_bridge::sim::SimPanda;
@@ -279,15 +292,15 @@ mod standin {
             &mut self.arm
         }
 
-        fn finish(self: Box<Self>, backend: &str, outcome: Outcome, config: &Config) -> Finished {
+        fn finish(self: Box<Self>, backend: &str, outcome: Outcome) -> Finished {
             let Through { arm, plant } = *self;
             drop(arm);
             drop(plant.installed);
-            let sim = Arc::try_unwrap(plant.plant)
+            let mut sim = Arc::try_unwrap(plant.plant)
                 .ok()
                 .expect("the stand-in let go of its plant")
                 .into_sim();
-            Box::new(sim).finish(backend, outcome, config)
+            Finished::simulated(backend, outcome, &mut sim)
         }
     }
 }

@@ -418,6 +418,9 @@ pub struct Reaction<'a> {
     pub hook: Option<&'a mut dyn FnMut()>,
     /// The run's pulse; `None` where nothing beats it (a test's reaction).
     pub pulse: Option<&'a Pulse>,
+    /// Whoever started the run confirmed that real hardware may move (`dallebot run
+    /// --confirm`).
+    pub confirmed: bool,
 }
 
 /// Everything a reaction may read and do.
@@ -461,6 +464,12 @@ impl<'a> Context<'a> {
     /// The run's pulse (see [`Pulse`]); `None` where the runtime beats none.
     pub fn pulse(&self) -> Option<Pulse> {
         self.r.pulse.cloned()
+    }
+
+    /// Whether whoever started the run confirmed, when starting it, that real hardware
+    /// may move (`dallebot run --confirm`). Never a parameter: a descriptor cannot say it.
+    pub fn confirmed(&self) -> bool {
+        self.r.confirmed
     }
 
     /// Randomness seeded from (dataflow seed, node id, logical time, reaction index): the
@@ -576,6 +585,7 @@ mod tests {
             deliver: None,
             hook: None,
             pulse: None,
+            confirmed: false,
         }
     }
 

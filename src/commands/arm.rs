@@ -33,13 +33,14 @@ struct StopArgs {
 pub fn arm(args: ArmArgs) -> Result<()> {
     let ArmCommand::Stop(args) = args.command;
     let local = process::stop_local_arms();
-    for pid in &local {
-        println!("this host: stopped the arm of dallebot-bridge (process {pid})");
-    }
+    let mut failed: Vec<String> = said("this host", &local).into_iter().collect();
     let Some(descriptor) = &args.descriptor else {
-        if local.is_empty() {
+        if !failed.is_empty() {
+            bail!("an arm of this host may still move");
+        }
+        if local.stopped.is_empty() {
             bail!(
-                "no arm bridge runs on this host; to stop the arms of a run on other machines, give its descriptor (--descriptor)"
+                "no arm bridge (a `dallebot-bridge` process) runs on this host; to stop the arms of a run on other machines, give its descriptor (--descriptor)"
             );
         }
         return Ok(());
@@ -58,14 +59,17 @@ pub fn arm(args: ArmArgs) -> Result<()> {
     };
     let tls = args.tls.paths(Role::Coordinator)?;
     let auth = args.tls.auth()?;
-    let mut failed = Vec::new();
     for (machine, answer) in process::stop_remote_arms(&df, &machines, tls.as_ref(), auth.as_ref())
     {
+        let who = format!("machine `{machine}`");
         match answer {
-            Ok(n) => println!("machine `{machine}`: stopped {n} arm bridge(s)"),
+            Ok(done) => {
+                println!("{who}: stopped {} arm bridge(s)", done.stopped.len());
+                failed.extend(said(&who, &done));
+            }
             Err(e) => {
-                eprintln!("machine `{machine}`: {e}");
-                failed.push(machine);
+                eprintln!("{who}: {e}");
+                failed.push(who);
             }
         }
     }
@@ -73,4 +77,17 @@ pub fn arm(args: ArmArgs) -> Result<()> {
         bail!("the arms of {} may still move", failed.join(", "));
     }
     Ok(())
+}
+
+/// Prints what stopping `who`'s arms did; returns `who` if a bridge could not be told.
+fn said(who: &str, done: &process::Stopped) -> Option<String> {
+    if who == "this host" {
+        for pid in &done.stopped {
+            println!("this host: stopped the arm of dallebot-bridge (process {pid})");
+        }
+    }
+    for (pid, why) in &done.refused {
+        eprintln!("{who}: could not stop dallebot-bridge (process {pid}): {why}");
+    }
+    (!done.refused.is_empty()).then(|| who.to_string())
 }

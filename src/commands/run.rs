@@ -39,9 +39,9 @@ pub struct RunArgs {
     /// With several machines: the one this command runs on (default: the first).
     #[arg(long)]
     machine: Option<String>,
-    /// Let a real robot execute the plans of this run without asking (sets `confirm` on
-    /// every arm node). Without it, a Panda moves only after a yes at the prompt, which
-    /// an in-process run on a terminal shows.
+    /// Let a real robot execute the plans of this run without asking. Without it, a
+    /// Panda moves only after a yes at the prompt, which an in-process run on a terminal
+    /// shows.
     #[arg(long)]
     confirm: bool,
     #[command(flatten)]
@@ -56,16 +56,6 @@ enum Executor {
 
 pub fn run(args: RunArgs) -> Result<()> {
     let mut df = load(&args.file, &args.set)?;
-    if args.confirm {
-        let mut set = args.set.clone();
-        set.extend(
-            df.nodes
-                .iter()
-                .filter(|n| n.spec.name == "bridge")
-                .map(|n| format!("{}.confirm=true", n.id)),
-        );
-        df = load(&args.file, &set)?;
-    }
     if let Some(seed) = args.seed {
         df.seed = seed;
     }
@@ -86,6 +76,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             machine: args.machine,
             tls: args.tls.paths(process::Role::Coordinator)?,
             auth: args.tls.auth()?,
+            confirmed: args.confirm,
         };
         dallebot::run_maybe_recorded(&df, record, |tap| {
             process::run(&df, options, Some(watch.tap(tap)))
@@ -96,6 +87,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             chaos: args.chaos,
             progress: std::io::stderr().is_terminal(),
             stop: Some(stop),
+            confirmed: args.confirm,
             ..RunOptions::default()
         };
         dallebot::run_maybe_recorded(&df, record, |tap| {

@@ -56,6 +56,8 @@ pub struct RunOptions {
     pub progress: bool,
     /// Set to stop sources early (Ctrl-C); the graph then drains and ends cleanly.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Real hardware may move (`dallebot run --confirm`; see `Context::confirmed`).
+    pub confirmed: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -261,7 +263,7 @@ pub fn run(
             outputs,
             Chaos::new(options.chaos, i),
             progress.clone(),
-            pulse.clone(),
+            (pulse.clone(), options.confirmed),
         );
         let job: Box<dyn FnOnce() -> NodeDone + Send> =
             if let Some(recorded) = options.replaced.get(&i) {
@@ -430,7 +432,7 @@ pub(crate) fn run_node(
     sinks: Vec<Vec<Sink>>,
     pace: Option<Instant>,
     stop: &AtomicBool,
-    pulse: Pulse,
+    (pulse, confirmed): (Pulse, bool),
 ) -> Result<Vec<(String, u64)>, RunError> {
     let node = &df.nodes[index];
     let outputs = Outputs::new(node, vec![0; node.spec.outputs.len()], sinks, false, None);
@@ -440,7 +442,7 @@ pub(crate) fn run_node(
         outputs,
         Chaos::new(None, index),
         Arc::default(),
-        pulse,
+        (pulse, confirmed),
     );
     let done = match node.source {
         Some(source) => worker.source(source, pace, stop),

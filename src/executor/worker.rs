@@ -90,6 +90,7 @@ pub(super) struct Worker {
     /// The time of the last reactions and how many there were.
     reacted: Option<(Time, u32)>,
     pulse: Pulse,
+    confirmed: bool,
 }
 
 impl Worker {
@@ -99,7 +100,7 @@ impl Worker {
         outputs: Outputs,
         chaos: Chaos,
         progress: Arc<Progress>,
-        pulse: Pulse,
+        (pulse, confirmed): (Pulse, bool),
     ) -> Worker {
         Worker {
             node: node.clone(),
@@ -109,6 +110,7 @@ impl Worker {
             progress,
             reacted: None,
             pulse,
+            confirmed,
         }
     }
 
@@ -154,6 +156,7 @@ impl Worker {
             deliver: Some(&mut deliver),
             hook: Some(&mut hook),
             pulse: Some(&self.pulse),
+            confirmed: self.confirmed,
         }));
         // A delivery that failed is the cause of whatever the operator made of it.
         if let Some(e) = streamed.1 {

@@ -21,13 +21,22 @@ pub fn arm_stopped_key(machine: &str) -> String {
     format!("dallebot-status/arm-stop/{machine}")
 }
 
-/// Stops every arm bridge of this host (`dallebot-bridge` processes: a dataflow's, or one
-/// started by hand) in this network namespace (machines that share a kernel, containers,
-/// are told apart by it); returns their process ids.
-pub fn stop_local_arms() -> Vec<u32> {
-    let mut stopped = Vec::new();
+/// What stopping this host's arms did.
+#[derive(Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Stopped {
+    /// The bridges told to stop (process ids).
+    pub stopped: Vec<u32>,
+    /// Bridges found that could not be told, and why (another user's, say).
+    pub refused: Vec<(u32, String)>,
+}
+
+/// Stops every arm bridge of this host (processes of the program `dallebot-bridge`: a
+/// dataflow's, or one started by hand) in this network namespace (machines that share a
+/// kernel, containers, are told apart by it).
+pub fn stop_local_arms() -> Stopped {
+    let mut out = Stopped::default();
     let Ok(dir) = std::fs::read_dir("/proc") else {
-        return stopped;
+        return out;
     };
     let here = std::fs::read_link("/proc/self/ns/net").ok();
     for entry in dir.flatten() {
@@ -46,27 +55,31 @@ pub fn stop_local_arms() -> Vec<u32> {
         ))
         .file_name()
         .map(|n| n.to_string_lossy().into_owned());
+        if name.as_deref() != Some("dallebot-bridge") {
+            continue;
+        }
         // SAFETY: a plain kill(2); the bridge brakes on SIGINT.
-        if name.as_deref() == Some("dallebot-bridge")
-            && unsafe { libc::kill(pid as i32, libc::SIGINT) } == 0
-        {
-            stopped.push(pid);
+        if unsafe { libc::kill(pid as i32, libc::SIGINT) } == 0 {
+            out.stopped.push(pid);
+        } else {
+            let why = std::io::Error::last_os_error().to_string();
+            out.refused.push((pid, why));
         }
     }
-    stopped
+    out
 }
 
 /// How long the command waits for each daemon's answer.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Asks the daemon of each of `machines` (of `df`) to stop its host's arms; returns, per
-/// machine, how many it stopped or why it could not be asked.
+/// machine, what it did or why it could not be asked.
 pub fn stop_remote_arms(
     df: &Dataflow,
     machines: &[String],
     tls: Option<&TlsPaths>,
     auth: Option<&AuthFile>,
-) -> Vec<(String, Result<usize, RunError>)> {
+) -> Vec<(String, Result<Stopped, RunError>)> {
     machines
         .iter()
         .map(|name| {
@@ -91,17 +104,15 @@ pub fn stop_remote_arms(
         .collect()
 }
 
-fn ask(net: &Net, machine: &str) -> Result<usize, RunError> {
+fn ask(net: &Net, machine: &str) -> Result<Stopped, RunError> {
     let answers = net.listen(&arm_stopped_key(machine)).map_err(setup_err)?;
     net.put(&arm_stop_key(machine), b"stop".to_vec())
         .map_err(setup_err)?;
     let deadline = Instant::now() + ANSWER_TIMEOUT;
     while Instant::now() < deadline {
         if let Ok(Some((_, bytes))) = answers.recv_timeout(Duration::from_millis(50)) {
-            return std::str::from_utf8(&bytes)
-                .ok()
-                .and_then(|s| s.parse().ok())
-                .ok_or_else(|| setup_err("the daemon's answer is not a count"));
+            return serde_json::from_slice(&bytes)
+                .map_err(|e| setup_err(format!("the daemon's answer does not read: {e}")));
         }
     }
     Err(setup_err(format!(

@@ -227,10 +227,17 @@ mod tests {
                 router: vec![],
                 tls: None,
                 auth: None,
+                confirmed: false,
             }),
             descriptor: "nodes: []".into(),
         };
-        for body in [deploy, ToDaemon::Start, ToDaemon::Stop, ToDaemon::Abort] {
+        for body in [
+            deploy,
+            ToDaemon::Start,
+            ToDaemon::Stop,
+            ToDaemon::Abort,
+            ToDaemon::Pulse,
+        ] {
             let e = Envelope::new(&run(), "coordinator", body);
             assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
         }
@@ -258,11 +265,15 @@ mod tests {
             }))
         );
         for bad in [
-            "{",
-            r#"{"protocol":2}"#,
-            r#"{"protocol":2,"run":"r0123456789abcdef","sender":"s","body":{"kind":"launch_missiles"}}"#,
+            "{".to_string(),
+            format!(r#"{{"protocol":{PROTOCOL}}}"#),
+            format!(
+                r#"{{"protocol":{PROTOCOL},"run":"r0123456789abcdef","sender":"s","body":{{"kind":"launch_missiles"}}}}"#
+            ),
             // A run id that would be a path on the receiver's host.
-            r#"{"protocol":2,"run":"../../some/dir/victim_","sender":"s","body":{"kind":"ready"}}"#,
+            format!(
+                r#"{{"protocol":{PROTOCOL},"run":"../../some/dir/victim_","sender":"s","body":{{"kind":"ready"}}}}"#
+            ),
         ] {
             assert!(
                 matches!(

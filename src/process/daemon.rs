@@ -90,15 +90,18 @@ pub fn daemon(options: DaemonOptions, stop: Arc<AtomicBool>) -> Result<(), RunEr
             continue;
         };
         if key == arm_stop_key(machine) {
-            let stopped = stop_local_arms();
+            let done = stop_local_arms();
             eprintln!(
-                "daemon `{machine}`: an arm stop came over the network; stopped {} arm bridge(s) of this host",
-                stopped.len()
+                "daemon `{machine}`: an arm stop came over the network; stopped {} arm bridge(s) of this host{}",
+                done.stopped.len(),
+                if done.refused.is_empty() {
+                    String::new()
+                } else {
+                    format!(", could not stop {:?}", done.refused)
+                }
             );
-            let _ = daemon.net.put(
-                &arm_stopped_key(machine),
-                stopped.len().to_string().into_bytes(),
-            );
+            let answer = serde_json::to_vec(&done).expect("json");
+            let _ = daemon.net.put(&arm_stopped_key(machine), answer);
             continue;
         }
         if let Err(e) = daemon.take(&key, &bytes) {
@@ -309,8 +312,7 @@ fn run_here(
                 _ => {}
             }
         }
-        // Pulses that came together are one: the nodes' pulse is their heartbeat, and a
-        // late burst must not hide the gap before it.
+        // Pulses that came together are passed on as one.
         if pulsed {
             launcher.tell_all(ToNode::Pulse);
         }

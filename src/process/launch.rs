@@ -25,6 +25,9 @@ pub struct Launch {
     /// The `--auth` file of the machine the node runs on (set by its daemon).
     #[serde(default)]
     pub auth: Option<PathBuf>,
+    /// Real hardware may move (`dallebot run --confirm`).
+    #[serde(default)]
+    pub confirmed: bool,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -281,23 +281,27 @@ impl<'a> Machines<'a> {
     }
 
     /// Starts every machine and follows them until all have finished, beating the run's
-    /// pulse from a thread of its own; a stop request is passed on once. Returns the lossy
-    /// inputs' drops of all machines.
+    /// pulse from a thread per machine (a machine whose link is slow delays no other's);
+    /// a stop request is passed on once. Returns the lossy inputs' drops of all machines.
     fn supervise(&self, options: &ProcessOptions) -> Result<Drops, RunError> {
         for m in &self.df.machines {
             self.tell(&m.name, ToDaemon::Start)?;
         }
         let over = std::sync::atomic::AtomicBool::new(false);
         std::thread::scope(|s| {
-            s.spawn(|| {
-                while !over.load(std::sync::atomic::Ordering::Relaxed) {
-                    self.tell_all(ToDaemon::Pulse);
-                    std::thread::sleep(PULSE_PERIOD);
-                }
-            });
-            let result = self.follow(options);
+            for m in &self.df.machines {
+                let over = &over;
+                s.spawn(move || {
+                    while !over.load(std::sync::atomic::Ordering::Relaxed) {
+                        let _ = self.tell(&m.name, ToDaemon::Pulse);
+                        std::thread::sleep(PULSE_PERIOD);
+                    }
+                });
+            }
+            let result =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.follow(options)));
             over.store(true, std::sync::atomic::Ordering::Relaxed);
-            result
+            result.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
         })
     }
 

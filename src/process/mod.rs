@@ -30,7 +30,7 @@ mod node;
 pub mod placement;
 mod run_id;
 
-pub use arm_stop::{stop_local_arms, stop_remote_arms};
+pub use arm_stop::{Stopped, stop_local_arms, stop_remote_arms};
 pub use auth::{AuthFile, Role, role_tls};
 pub use daemon::{DaemonOptions, daemon};
 pub use launch::{Launch, TlsPaths};
@@ -68,6 +68,8 @@ pub struct ProcessOptions {
     pub tls: Option<TlsPaths>,
     /// zenoh user/password authentication (`--auth FILE`).
     pub auth: Option<AuthFile>,
+    /// Real hardware may move (`dallebot run --confirm`).
+    pub confirmed: bool,
 }
 
 impl ProcessOptions {
@@ -128,6 +130,7 @@ impl Coordination<'_> {
             router: vec![],
             tls: self.options.tls.clone(),
             auth: None,
+            confirmed: self.options.confirmed,
         }
     }
 }

@@ -114,7 +114,7 @@ pub fn node_main(
         sinks,
         (!launch.fast).then_some(started),
         &stop,
-        pulse,
+        (pulse, launch.confirmed),
     );
     // Closing the session can lose what it has not sent yet (QUIC drops it): wait until
     // every remote subscriber has seen each stream's end, as it says by withdrawing its

@@ -11,8 +11,8 @@ use crate::messages::{
     png,
 };
 use dallebot_bridge::config::Config;
-use dallebot_bridge::execute::{Observed, Outcome, execute_observed};
-use dallebot_bridge::link::{Beat, BridgeProcess, Finished, Order};
+use dallebot_bridge::execute::{Observed, execute_observed};
+use dallebot_bridge::link::{BridgeProcess, Finished, Order};
 use dallebot_bridge::sim::SimPanda;
 use dallebot_node::{
     Context, Operator, OperatorError, OperatorSpec, ParamKind, PortSpec, Registry,
@@ -33,15 +33,13 @@ enum Bridge {
 struct ProcessBridge {
     program: PathBuf,
     args: Vec<String>,
-    backend: String,
-    /// A real robot's: its plans run only when confirmed (`confirm`, or a yes at the prompt).
+    /// A real robot's: its plans run only when confirmed (`--confirm`, or a yes at the prompt).
     robot: Option<Robot>,
 }
 
-/// A real robot, and whether its plans are confirmed ahead.
+/// A real robot.
 struct Robot {
     address: String,
-    confirmed: bool,
 }
 
 struct ArmNode {
@@ -67,7 +65,7 @@ impl Operator for ArmNode {
             }
             Bridge::Process(bridge) => {
                 if let Some(robot) = &bridge.robot {
-                    robot.confirm(&plan)?;
+                    robot.confirm(&plan, ctx.confirmed())?;
                 }
                 let pulse = ctx.pulse().ok_or_else(|| {
                     failed("a bridge process needs the run's pulse for its heartbeat, and this runtime beats none")
@@ -78,19 +76,15 @@ impl Operator for ArmNode {
                     plan: plan.clone(),
                     config: self.config.clone(),
                 };
-                let mut beat = || Beat {
-                    count: pulse.count(),
-                };
+                let count = || pulse.count();
                 let mut sent: Result<(), OperatorError> = Ok(());
-                let result = bridge_process.execute(&order, &mut beat, &mut |o| {
+                let result = bridge_process.execute(&order, &count, &mut |o| {
                     if sent.is_ok() {
                         sent = stream.observed(ctx, o, &labels, true);
                     }
                 });
                 sent?;
-                let mut finished = result.map_err(|e| failed(e.to_string()))?;
-                finished.backend = bridge.backend.clone();
-                finished
+                result.map_err(|e| failed(e.to_string()))?
             }
         };
         stream.flush(ctx)?;
@@ -100,6 +94,7 @@ impl Operator for ArmNode {
             series,
             objects,
             violations,
+            reports_lost,
         } = finished;
         // Timing goes to the terminal, not into the message (it differs between runs).
         eprintln!(
@@ -131,6 +126,11 @@ impl Operator for ArmNode {
             limit_fraction: self.config.limit_fraction,
         };
         ctx.send("executed", &executed)?;
+        if reports_lost > 0 {
+            return Err(failed(format!(
+                "the bridge could not send {reports_lost} of its reports while the arm moved (this node fell behind): the arm's events and trajectory streams have gaps; the report shows the outcome"
+            )));
+        }
         // The auto-regressive loop: the table as the step left it is the next step's view.
         if layout.remaining.is_empty() {
             return Ok(());
@@ -209,9 +209,9 @@ impl Streams {
 impl Robot {
     /// Passes when the plan may run: confirmed ahead, or a yes from the operator at the
     /// terminal after seeing its steps. Anything else refuses it, before anything moves.
-    fn confirm(&self, plan: &Plan) -> Result<(), OperatorError> {
+    fn confirm(&self, plan: &Plan, confirmed: bool) -> Result<(), OperatorError> {
         use std::io::{BufRead, IsTerminal, Write};
-        if self.confirmed {
+        if confirmed {
             return Ok(());
         }
         let refused = |why: &str| {
@@ -278,15 +278,8 @@ impl ArmNode {
     fn in_node(&self, plan: &Plan, observe: &mut (dyn FnMut(Observed) + Send)) -> Finished {
         let mut arm = SimPanda::new(self.config.home, SimPanda::objects_of(plan));
         arm.record_trace();
-        let outcome: Outcome = execute_observed(plan.clone(), &self.config, &mut arm, observe);
-        let trace = arm.trace.take().unwrap_or_default();
-        Finished {
-            backend: "sim".into(),
-            outcome,
-            series: dallebot_bridge::plots::series(&trace, 20),
-            objects: arm.objects,
-            violations: arm.violations.len(),
-        }
+        let outcome = execute_observed(plan.clone(), &self.config, &mut arm, observe);
+        Finished::simulated("sim", outcome, &mut arm)
     }
 
     /// The simulated world after `executed`: its scene with the moved objects where the
@@ -379,7 +372,6 @@ pub(super) fn register(r: &mut Registry) {
             param("cpu", Int, Some("-1"), "bridge process: pin the control loop to this CPU (-1: no pinning)").within(-1.0, 1023.0),
             param("realtime", Bool, Some("true"), "franka: insist on realtime scheduling (libfranka's kEnforce); false only for trying out, never next to people"),
             param("heartbeat_timeout", Float, Some("0.5"), "bridge process: the arm brakes when the run's pulse has not advanced for this long, seconds").within(0.05, 5.0),
-            param("confirm", Bool, Some("false"), "franka: execute plans without asking (`dallebot run --confirm` sets it); without it a plan runs only after a yes at the prompt of an in-process run on a terminal"),
             param("journal", Text, Some(""), "bridge process: append what happens (JSON lines, wall-clock times) to this file on the arm's machine"),
             param("bridge_exe", Text, Some(""), "bridge process: the `dallebot-bridge` program; empty: the one beside this program, else the one on PATH"),
             param("config", Text, Some(""), "bridge settings file (JSON, the README's bridge settings); empty for the defaults"),
@@ -422,9 +414,10 @@ pub(super) fn register(r: &mut Registry) {
             Ok(Box::new(ArmNode { config, slip, bridge }))
         },
     });
-    // The arm is a source of the world: a replay takes what it did from the recording and
-    // never drives it again.
-    r.world_source("bridge", |_| true);
+    // An arm driven by a bridge process is a source of the world (real time, a real
+    // robot): a replay takes what it did from the recording and never drives it again.
+    // The simulated Panda inside the node is computation, which a replay checks.
+    r.world_source("bridge", |p| p.text("bridge").is_ok_and(|b| b == "process"));
 }
 
 /// The bridge process's program and arguments, as the parameters say.
@@ -438,7 +431,6 @@ fn process_bridge(
         let address = p.text("address")?;
         robot = Some(Robot {
             address: address.into(),
-            confirmed: p.bool("confirm")?,
         });
         if address.is_empty() {
             return Err(param_err(
@@ -477,7 +469,6 @@ fn process_bridge(
     Ok(ProcessBridge {
         program,
         args,
-        backend: backend.into(),
         robot,
     })
 }
