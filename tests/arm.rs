@@ -11,7 +11,7 @@ use dallebot::dataflow::Dataflow;
 use dallebot::executor::{self, RunOptions};
 use dallebot_bridge::config::Config;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
 fn exe() -> &'static str {
@@ -64,17 +64,6 @@ fn in_ns(ns: &str, args: &[&str]) -> Command {
     let mut c = Command::new("ip");
     c.args(["netns", "exec", ns, exe()]).args(args);
     c
-}
-
-/// The daemons of machines a and b, killed when dropped; b's stderr kept in `b_log`.
-struct Daemons(Vec<Child>);
-impl Drop for Daemons {
-    fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
 }
 
 /// Namespaces a and b with a daemon each, b's log in `b_log`.

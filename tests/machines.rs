@@ -42,17 +42,6 @@ fn three_machine_descriptor(endpoints: [&str; 3], ticks: u32, period: &str) -> S
     out
 }
 
-/// Processes that are killed when the test ends, however it ends.
-struct Daemons(Vec<Child>);
-impl Drop for Daemons {
-    fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 /// A daemon on loopback for each of machines a, b and c of `file`.
 fn loopback_daemons(file: &std::path::Path) -> Daemons {
     daemons(file, None, &[])

@@ -64,20 +64,8 @@ enum Command {
         plan: PathBuf,
         #[arg(long)]
         config: Option<PathBuf>,
-        /// `franka` (the vacuum gripper on the robot) or `serial:<device>` (a valve
-        /// controller speaking the line protocol of --valve-protocol).
-        #[arg(long, default_value = "franka")]
-        suction: String,
-        /// The serial valve's line protocol (JSON; every field optional, see the README).
-        #[arg(long)]
-        valve_protocol: Option<PathBuf>,
-        /// Pin the control loop to this CPU.
-        #[arg(long)]
-        cpu: Option<usize>,
-        /// Run without realtime scheduling (libfranka's RealtimeConfig::kIgnore): only for
-        /// trying out, never next to people.
-        #[arg(long)]
-        no_realtime: bool,
+        #[command(flatten)]
+        robot: RobotArgs,
     },
     /// Executes the order of a dataflow's arm node on this host, which starts it (the
     /// node's `bridge: process`): the plan comes over shared memory, and the arm brakes
@@ -89,22 +77,35 @@ enum Command {
         /// `sim` (the simulated Panda, paced by the wall clock) or `franka`.
         #[arg(long, default_value = "sim")]
         backend: String,
-        /// franka: the robot controller's address.
+        /// franka: the robot controller's address (`standin` in a build without libfranka:
+        /// the simulated Panda behind the stand-in).
         #[arg(long)]
         address: Option<String>,
-        /// franka: `franka` or `serial:<device>`.
-        #[arg(long, default_value = "franka")]
-        suction: String,
-        #[arg(long)]
-        valve_protocol: Option<PathBuf>,
-        #[arg(long)]
-        cpu: Option<usize>,
-        #[arg(long)]
-        no_realtime: bool,
+        #[command(flatten)]
+        robot: RobotArgs,
         /// Appends what happens (JSON lines with wall-clock times) to this file.
         #[arg(long)]
         journal: Option<PathBuf>,
     },
+}
+
+/// A Panda's suction device and how its control loop runs.
+#[derive(clap::Args)]
+struct RobotArgs {
+    /// `franka` (the vacuum gripper on the robot) or `serial:<device>` (a valve
+    /// controller speaking the line protocol of --valve-protocol).
+    #[arg(long, default_value = "franka")]
+    suction: String,
+    /// The serial valve's line protocol (JSON; every field optional, see the README).
+    #[arg(long)]
+    valve_protocol: Option<PathBuf>,
+    /// Pin the control loop to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Run without realtime scheduling (libfranka's RealtimeConfig::kIgnore): only for
+    /// trying out, never next to people.
+    #[arg(long)]
+    no_realtime: bool,
 }
 
 fn main() -> ExitCode {
@@ -192,37 +193,23 @@ fn run() -> Result<ExitCode> {
             address,
             plan,
             config,
-            suction,
-            valve_protocol,
-            cpu,
-            no_realtime,
-        } => franka(
-            &address,
-            &plan,
-            config.as_ref(),
-            &suction,
-            valve_protocol.as_ref(),
-            cpu,
-            !no_realtime,
-        ),
+            robot,
+        } => franka(&address, &plan, config.as_ref(), &robot),
         Command::Serve {
             link,
             backend,
             address,
-            suction,
-            valve_protocol,
-            cpu,
-            no_realtime,
+            robot,
             journal,
         } => serve::serve(
             &link,
             &serve::Backend {
                 name: backend,
                 address,
-                suction,
-                valve_protocol,
-                cpu,
-                realtime: !no_realtime,
+                suction: robot.suction,
+                valve_protocol: robot.valve_protocol,
+                cpu: robot.cpu,
+                realtime: !robot.no_realtime,
             },
             journal.as_deref(),
         ),
@@ -262,10 +249,7 @@ fn franka(
     address: &str,
     plan_path: &Path,
     config: Option<&PathBuf>,
-    suction: &str,
-    valve_protocol: Option<&PathBuf>,
-    cpu: Option<usize>,
-    enforce_realtime: bool,
+    robot: &RobotArgs,
 ) -> Result<ExitCode> {
     let Some((config, plan)) = load(config, plan_path)? else {
         return Ok(ExitCode::from(1));
@@ -278,7 +262,13 @@ fn franka(
             return Ok(ExitCode::from(1));
         }
     };
-    let mut arm = franka_arm(address, &config, suction, valve_protocol, enforce_realtime)?;
+    let mut arm = franka_arm(
+        address,
+        &config,
+        &robot.suction,
+        robot.valve_protocol.as_ref(),
+        !robot.no_realtime,
+    )?;
     stop_on_ctrl_c(arm.stop.clone())?;
     // Standalone, this process is the dataflow: it beats while it is alive and scheduled.
     let counter = arm.heartbeat.clone();
@@ -290,7 +280,7 @@ fn franka(
     });
     // Realtime set-up last, on this thread only (libfranka runs the loop on the caller's
     // thread): the suction and heartbeat threads keep normal priority.
-    for warning in dallebot_bridge::rt::prepare(80, cpu) {
+    for warning in dallebot_bridge::rt::prepare(80, robot.cpu) {
         eprintln!("warning: {warning}");
     }
     let outcome = execute_valid(valid, &config, &mut arm, &mut |_| {});
