@@ -16,6 +16,7 @@ pub mod graph;
 pub mod harness;
 pub mod inspect;
 pub mod process;
+pub mod profile;
 pub mod record;
 pub mod replay;
 

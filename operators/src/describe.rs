@@ -7,6 +7,7 @@
 //! across the change of appearance between a real object and its imagined twin.
 
 use dallebot_scene::Class;
+#[cfg(test)]
 use dallebot_scene::instance::{Instance, Style};
 use dallebot_types::Mask;
 use image::RgbImage;
@@ -171,6 +172,7 @@ fn raw_descriptor(img: &RgbImage, mask: &Mask) -> Vec<f32> {
 }
 
 /// A prototype instance drawn alone on a neutral canvas at the default camera's scale.
+#[cfg(test)]
 fn prototype(class: Class, style: Style, seed: u64) -> (RgbImage, Mask) {
     use rand::SeedableRng;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -206,33 +208,87 @@ struct Prototypes {
     scale: Vec<f32>,
 }
 
+/// The prototypes' raw descriptors, drawn by [`draw_prototypes`] when the code changed
+/// (`the_built_in_prototypes_are_what_the_scene_draws` fails until they are drawn again):
+/// drawing them took over a second of every run's start-up.
+const BUILT_IN: &[u8] = include_bytes!("prototypes.bin");
+const MAGIC: &[u8; 8] = b"DBPROTO1";
+
+/// Eight instances of each class in each style, drawn by the scene synthesiser and
+/// described.
+#[cfg(test)]
+fn draw_prototypes() -> Vec<(Class, Vec<f32>)> {
+    // One thread per class.
+    std::thread::scope(|s| {
+        let running: Vec<_> = Class::ALL
+            .into_iter()
+            .enumerate()
+            .map(|(ci, class)| {
+                s.spawn(move || {
+                    let mut of_class = Vec::new();
+                    for k in 0..8u64 {
+                        for style in [Style::Real, Style::Generated] {
+                            let (img, mask) = prototype(class, style, 1000 + ci as u64 * 16 + k);
+                            of_class.push((class, raw_descriptor(&img, &mask)));
+                        }
+                    }
+                    of_class
+                })
+            })
+            .collect();
+        running
+            .into_iter()
+            .flat_map(|h| h.join().expect("drawing a prototype panicked"))
+            .collect()
+    })
+}
+
+/// The table's bytes: the magic, the count and dimensions (u32, little-endian), then per
+/// entry its class's index in [`Class::ALL`] (u8) and its descriptor (f32, little-endian).
+#[cfg(test)]
+fn encode_prototypes(entries: &[(Class, Vec<f32>)]) -> Vec<u8> {
+    let dims = entries.first().map_or(0, |e| e.1.len());
+    let mut out = MAGIC.to_vec();
+    out.extend((entries.len() as u32).to_le_bytes());
+    out.extend((dims as u32).to_le_bytes());
+    for (class, d) in entries {
+        let k = Class::ALL
+            .iter()
+            .position(|c| c == class)
+            .expect("a known class");
+        out.push(k as u8);
+        out.extend(d.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    out
+}
+
+fn decode_prototypes(bytes: &[u8]) -> Option<Vec<(Class, Vec<f32>)>> {
+    let rest = bytes.strip_prefix(MAGIC)?;
+    let word = |at: usize| -> Option<usize> {
+        Some(u32::from_le_bytes(rest.get(at..at + 4)?.try_into().ok()?) as usize)
+    };
+    let (count, dims) = (word(0)?, word(4)?);
+    let body = &rest[8..];
+    let stride = 1 + 4 * dims;
+    if body.len() != count.checked_mul(stride)? {
+        return None;
+    }
+    body.chunks_exact(stride)
+        .map(|e| {
+            let class = *Class::ALL.get(e[0] as usize)?;
+            let d = e[1..]
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes(b.try_into().expect("four bytes")))
+                .collect();
+            Some((class, d))
+        })
+        .collect()
+}
+
 fn prototypes() -> &'static Prototypes {
     static P: OnceLock<Prototypes> = OnceLock::new();
     P.get_or_init(|| {
-        // One thread per class: drawing them is most of a pipeline's start-up.
-        let entries: Vec<(Class, Vec<f32>)> = std::thread::scope(|s| {
-            let running: Vec<_> = Class::ALL
-                .into_iter()
-                .enumerate()
-                .map(|(ci, class)| {
-                    s.spawn(move || {
-                        let mut of_class = Vec::new();
-                        for k in 0..8u64 {
-                            for style in [Style::Real, Style::Generated] {
-                                let (img, mask) =
-                                    prototype(class, style, 1000 + ci as u64 * 16 + k);
-                                of_class.push((class, raw_descriptor(&img, &mask)));
-                            }
-                        }
-                        of_class
-                    })
-                })
-                .collect();
-            running
-                .into_iter()
-                .flat_map(|h| h.join().expect("drawing a prototype panicked"))
-                .collect()
-        });
+        let entries = decode_prototypes(BUILT_IN).expect("the built-in prototype table is whole");
         let dims = entries[0].1.len();
         let scale = (0..dims)
             .map(|d| {
@@ -315,6 +371,26 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_built_in_prototypes_are_what_the_scene_draws() {
+        let drawn = encode_prototypes(&draw_prototypes());
+        if std::env::var_os("DALLEBOT_UPDATE_FIXTURES").is_some() {
+            let path = concat!(env!("CARGO_MANIFEST_DIR"), "/src/prototypes.bin");
+            std::fs::write(path, &drawn).unwrap();
+        } else {
+            assert!(
+                drawn == BUILT_IN,
+                "the scene or the descriptor changed: draw the prototypes again with \
+                 DALLEBOT_UPDATE_FIXTURES=1 cargo test -p dallebot-operators built_in_prototypes"
+            );
+        }
+        assert_eq!(decode_prototypes(&drawn), Some(draw_prototypes()));
+        let mut cut = drawn.clone();
+        cut.pop();
+        assert_eq!(decode_prototypes(&cut), None);
+        assert_eq!(decode_prototypes(b"DBPROTO0"), None);
+    }
 
     #[test]
     fn prototypes_of_other_seeds_get_their_class() {

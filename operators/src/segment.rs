@@ -12,7 +12,7 @@
 //! 4. Connected components; a component whose distance transform has two or more prominent
 //!    peaks (two touching apples) is split by growing those peaks back inside it.
 
-use crate::labels::{Connectivity, label};
+use crate::labels::{Connectivity, label, label_reference};
 use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage};
 use nalgebra::{SMatrix, SVector};
@@ -34,6 +34,11 @@ pub struct Params {
     pub hole_fraction: f32,
     /// Larger holes are filled when their mean departure from the table reaches this.
     pub hole_z: f32,
+    /// Use the straightforward algorithms the fast ones are tested against: imageproc's
+    /// pixel-by-pixel labelling, and a labelling per level of the split's sweep. The same
+    /// segmentation, several times slower: for tests and the benchmarks' baseline.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reference: bool,
 }
 
 impl Default for Params {
@@ -45,6 +50,7 @@ impl Default for Params {
             split_prominence: 10.0,
             hole_fraction: 0.3,
             hole_z: 1.2,
+            reference: false,
         }
     }
 }
@@ -249,8 +255,18 @@ fn to_gray(bits: &[bool], w: u32, h: u32) -> GrayImage {
 }
 
 /// Labels of 8-connected components of `bits`, with each label's pixel count.
-fn components(bits: &[bool], w: u32, h: u32, conn: Connectivity) -> (Vec<u32>, Vec<u64>) {
-    let raw = label(bits, w, h, conn);
+fn components(
+    bits: &[bool],
+    w: u32,
+    h: u32,
+    conn: Connectivity,
+    reference: bool,
+) -> (Vec<u32>, Vec<u64>) {
+    let raw = if reference {
+        label_reference(bits, w, h, conn)
+    } else {
+        label(bits, w, h, conn)
+    };
     let n = raw.iter().copied().max().unwrap_or(0) as usize;
     let mut sizes = vec![0u64; n + 1];
     for &l in &raw {
@@ -274,7 +290,7 @@ pub fn segment(img: &RgbImage, p: &Params) -> Segmentation {
 pub fn segment_departures(img: &RgbImage, z: &[f32], p: &Params) -> Segmentation {
     let (w, h) = img.dimensions();
     let mut fg = hysteresis(z, w, h, p);
-    let table = remove_floor(&mut fg, w, h);
+    let table = remove_floor(&mut fg, w, h, p);
     fill_holes(&mut fg, &table, z, w, h, p);
     refine_boundary(img, &mut fg, &table, w, h);
     let objects = objects(&fg, z, w, h, p);
@@ -296,7 +312,7 @@ pub fn segment_departures(img: &RgbImage, z: &[f32], p: &Params) -> Segmentation
 /// Hysteresis: the pixels of weak support (`grow_z`) connected to a strong seed (`seed_z`).
 fn hysteresis(z: &[f32], w: u32, h: u32, p: &Params) -> Vec<bool> {
     let weak: Vec<bool> = z.iter().map(|&s| s > p.grow_z).collect();
-    let (labels, sizes) = components(&weak, w, h, Connectivity::Eight);
+    let (labels, sizes) = components(&weak, w, h, Connectivity::Eight, p.reference);
     let mut seeded = vec![false; sizes.len()];
     for (i, &l) in labels.iter().enumerate() {
         if l != 0 && z[i] > p.seed_z {
@@ -311,10 +327,10 @@ fn hysteresis(z: &[f32], w: u32, h: u32, p: &Params) -> Vec<bool> {
 
 /// Takes the floor beyond a visible table edge (a foreground region along much of an image
 /// side, grown a little) out of the foreground; returns which pixels are table.
-fn remove_floor(fg: &mut [bool], w: u32, h: u32) -> Vec<bool> {
+fn remove_floor(fg: &mut [bool], w: u32, h: u32, p: &Params) -> Vec<bool> {
     let n = (w * h) as usize;
     let mut table = vec![true; n];
-    let (labels, sizes) = components(fg, w, h, Connectivity::Eight);
+    let (labels, sizes) = components(fg, w, h, Connectivity::Eight, p.reference);
     let mut span = vec![[0u32; 4]; sizes.len()];
     for v in 0..h {
         for (side, u) in [(0usize, 0u32), (2, w - 1)] {
@@ -366,8 +382,9 @@ fn fill_holes(fg: &mut [bool], table: &[bool], z: &[f32], w: u32, h: u32, p: &Pa
         w,
         h,
         Connectivity::Four,
+        p.reference,
     );
-    let (obj_labels, obj_sizes) = components(fg, w, h, Connectivity::Eight);
+    let (obj_labels, obj_sizes) = components(fg, w, h, Connectivity::Eight, p.reference);
     let mut touches_edge = vec![false; bg_sizes.len()];
     let mut neighbour = vec![0u32; bg_sizes.len()];
     let mut single = vec![true; bg_sizes.len()];
@@ -418,7 +435,7 @@ fn fill_holes(fg: &mut [bool], table: &[bool], z: &[f32], w: u32, h: u32, p: &Pa
 /// The objects: components of the foreground, split where two prominent peaks are joined
 /// by a neck, largest first.
 fn objects(fg: &[bool], z: &[f32], w: u32, h: u32, p: &Params) -> Vec<Segment> {
-    let (labels, sizes) = components(fg, w, h, Connectivity::Eight);
+    let (labels, sizes) = components(fg, w, h, Connectivity::Eight, p.reference);
     let mut objects = Vec::new();
     for (l, &size) in sizes.iter().enumerate().skip(1) {
         if size < p.min_area as u64 {
@@ -527,29 +544,109 @@ fn refine_boundary(img: &RgbImage, fg: &mut [bool], table: &[bool], w: u32, h: u
 }
 
 /// Splits a mask at necks between prominent distance-transform peaks; otherwise returns it.
+///
+/// A level sweeps down from the top in steps of a pixel: at each level, the regions above
+/// it; the first level at which two regions' peaks both rise `split_prominence` above it
+/// splits the mask there. The regions are followed in a union-find as the level falls
+/// (pixels join in order of falling distance), so that only the level that splits is
+/// labelled.
 fn split(mask: &Mask, p: &Params) -> Vec<Mask> {
     let (w, h) = (mask.width + 2, mask.height + 2);
     let dist = crate::distance::inner_distance(mask);
     let max = dist.iter().copied().fold(0.0, f32::max);
-    // Sweep a level down from the top: at each level, the regions above it; two regions
-    // whose peaks both rise `split_prominence` above the level are separate objects.
-    let mut level = max - p.split_prominence;
+    let first = max - p.split_prominence;
+    if p.reference {
+        return split_by_sweep(mask, p, &dist, first);
+    }
+    // Levels stay above 1: only pixels above it ever join.
+    let mut order: Vec<usize> = (0..dist.len()).filter(|&i| dist[i] > 1.0).collect();
+    order.sort_by(|&a, &b| dist[b].total_cmp(&dist[a]));
+    // A region's root is its highest pixel, so its peak is the root's distance.
+    let mut parent = vec![usize::MAX; dist.len()];
+    let mut roots = Vec::new();
+    let mut next = 0;
+    let mut level = first;
     while level > 1.0 {
-        let above: Vec<bool> = dist.iter().map(|&d| d > level).collect();
-        let (labels, sizes) = components(&above, w, h, Connectivity::Eight);
-        let mut peak = vec![0f32; sizes.len()];
-        for (i, &l) in labels.iter().enumerate() {
-            peak[l as usize] = peak[l as usize].max(dist[i]);
+        while let Some(&i) = order.get(next).filter(|&&i| dist[i] > level) {
+            next += 1;
+            parent[i] = i;
+            roots.push(i);
+            let (x, y) = ((i % w as usize) as i64, (i / w as usize) as i64);
+            for (dx, dy) in [
+                (-1, -1),
+                (0, -1),
+                (1, -1),
+                (-1, 0),
+                (1, 0),
+                (-1, 1),
+                (0, 1),
+                (1, 1),
+            ] {
+                let (a, b) = (x + dx, y + dy);
+                if a < 0 || b < 0 || a >= w as i64 || b >= h as i64 {
+                    continue;
+                }
+                let j = (b * w as i64 + a) as usize;
+                if parent[j] != usize::MAX {
+                    let (ri, rj) = (find_root(&mut parent, i), find_root(&mut parent, j));
+                    if ri != rj {
+                        let (high, low) = if dist[rj] >= dist[ri] {
+                            (rj, ri)
+                        } else {
+                            (ri, rj)
+                        };
+                        parent[low] = high;
+                    }
+                }
+            }
         }
-        let prominent: Vec<usize> = (1..sizes.len())
-            .filter(|&l| peak[l] >= level + p.split_prominence)
-            .collect();
-        if prominent.len() >= 2 {
-            return grow_seeds(mask, &labels, &prominent, w);
+        roots.retain(|&r| parent[r] == r);
+        let prominent = roots
+            .iter()
+            .filter(|&&r| dist[r] >= level + p.split_prominence)
+            .count();
+        if prominent >= 2 {
+            return split_at(mask, p, &dist, level).expect("two prominent regions at this level");
         }
         level -= 1.0;
     }
     vec![mask.clone()]
+}
+
+fn find_root(parent: &mut [usize], mut i: usize) -> usize {
+    while parent[i] != i {
+        parent[i] = parent[parent[i]];
+        i = parent[i];
+    }
+    i
+}
+
+/// [`split`] labelling the regions at every level of the sweep.
+fn split_by_sweep(mask: &Mask, p: &Params, dist: &[f32], first: f32) -> Vec<Mask> {
+    let mut level = first;
+    while level > 1.0 {
+        if let Some(parts) = split_at(mask, p, dist, level) {
+            return parts;
+        }
+        level -= 1.0;
+    }
+    vec![mask.clone()]
+}
+
+/// The mask split between the regions above `level` whose peaks rise `split_prominence`
+/// above it, when there are two or more.
+fn split_at(mask: &Mask, p: &Params, dist: &[f32], level: f32) -> Option<Vec<Mask>> {
+    let w = mask.width + 2;
+    let above: Vec<bool> = dist.iter().map(|&d| d > level).collect();
+    let (labels, sizes) = components(&above, w, mask.height + 2, Connectivity::Eight, p.reference);
+    let mut peak = vec![0f32; sizes.len()];
+    for (i, &l) in labels.iter().enumerate() {
+        peak[l as usize] = peak[l as usize].max(dist[i]);
+    }
+    let prominent: Vec<usize> = (1..sizes.len())
+        .filter(|&l| peak[l] >= level + p.split_prominence)
+        .collect();
+    (prominent.len() >= 2).then(|| grow_seeds(mask, &labels, &prominent, w))
 }
 
 /// Grows seed regions (labels on the margin box) over the mask, breadth first, so that
@@ -629,7 +726,7 @@ pub fn split_kept(
                 }
             })
             .collect();
-        let (labels, sizes) = components(&changed, w, h, Connectivity::Eight);
+        let (labels, sizes) = components(&changed, w, h, Connectivity::Eight, false);
         for (l, &size) in sizes.iter().enumerate().skip(1) {
             if size >= min_area as u64
                 && let Some(m) =
@@ -693,6 +790,29 @@ mod tests {
             let (good, total, false_objects, ious) = score(seed);
             assert_eq!(good, total, "seed {seed}: IoUs {ious:?}");
             assert_eq!(false_objects, 0, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn the_fast_algorithms_segment_as_the_reference_ones() {
+        let reference = |p: Params| Params {
+            reference: true,
+            ..p
+        };
+        // A low prominence splits often: every level of the sweep is exercised.
+        let eager = Params {
+            split_prominence: 3.0,
+            ..Params::default()
+        };
+        for seed in 1..=6 {
+            let scene = synth::random_scene(seed, &Options::default());
+            let img = dallebot_scene::render(&scene).rgb;
+            let z = departures(&img);
+            for p in [Params::default(), eager.clone()] {
+                let fast = segment_departures(&img, &z, &p);
+                let slow = segment_departures(&img, &z, &reference(p.clone()));
+                assert_eq!(fast, slow, "seed {seed}, {p:?}");
+            }
         }
     }
 

@@ -44,6 +44,10 @@ pub struct RunArgs {
     /// shows.
     #[arg(long)]
     confirm: bool,
+    /// Print where the time went: per node its build, reactions and CPU time, against the
+    /// run's wall time (the recording keeps the same, see `dallebot inspect --profile`).
+    #[arg(long)]
+    profile: bool,
     #[command(flatten)]
     tls: TlsArgs,
 }
@@ -103,6 +107,10 @@ pub fn run(args: RunArgs) -> Result<()> {
     eprintln!("{line}");
     for (input, n) in &report.drops {
         eprintln!("  lossy input {input} dropped {n} messages");
+    }
+    if args.profile {
+        let order: Vec<&str> = df.nodes.iter().map(|n| n.id.as_str()).collect();
+        println!("{}", report.profile.table(&order));
     }
     Ok(())
 }

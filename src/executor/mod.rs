@@ -20,6 +20,7 @@ use worker::{NodeDone, Worker};
 use crate::dataflow::Dataflow;
 use crate::descriptor::QueueMode;
 use crate::digest::{StreamDigest, run_digest};
+use crate::profile::{Clock, Profile, Span};
 use crossbeam_channel::{Receiver, Sender};
 use dallebot_node::{OperatorError, PULSE_PERIOD, Pulse};
 use dallebot_shm::{Envelope, Time, format_nanos};
@@ -79,6 +80,24 @@ pub struct RunReport {
     pub elapsed: Duration,
     /// The run was asked to stop (Ctrl-C) and its sources ended early.
     pub stopped: bool,
+    /// Every node's work, timed: no digest depends on it.
+    pub profile: Profile,
+}
+
+/// What the nodes of a run said when they ended, besides their streams.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Ended {
+    /// `(node.input, dropped messages)` for lossy inputs that dropped any.
+    pub drops: Vec<(String, u64)>,
+    /// Each node's build and reactions, timed.
+    pub spans: Vec<Span>,
+}
+
+impl Ended {
+    pub fn extend(&mut self, other: Ended) {
+        self.drops.extend(other.drops);
+        self.spans.extend(other.spans);
+    }
 }
 
 impl RunReport {
@@ -87,7 +106,7 @@ impl RunReport {
     pub fn new(
         df: &Dataflow,
         seen: impl IntoIterator<Item = (StreamDigest, Vec<Message>)>,
-        drops: Vec<(String, u64)>,
+        ended: Ended,
         started: Instant,
     ) -> RunReport {
         let streams: Vec<StreamReport> = df
@@ -102,12 +121,14 @@ impl RunReport {
             })
             .collect();
         let digest = run_digest(streams.iter().map(|s| (s.name.as_str(), &s.digest)));
+        let elapsed = started.elapsed();
         RunReport {
             streams,
             digest,
-            drops,
-            elapsed: started.elapsed(),
+            drops: ended.drops,
+            elapsed,
             stopped: false,
+            profile: Profile::new(started, elapsed, ended.spans),
         }
     }
 
@@ -225,6 +246,7 @@ pub fn run(
     tap: Option<Box<dyn Tap>>,
 ) -> Result<RunReport, RunError> {
     let started = Instant::now();
+    let clock = Clock::now();
     let (mut subscribers, mut receivers) = channels(df, &options);
     let (tap_tx, tap_thread) = match tap {
         Some(tap) => {
@@ -264,6 +286,7 @@ pub fn run(
             Chaos::new(options.chaos, i),
             progress.clone(),
             (pulse.clone(), options.confirmed),
+            clock,
         );
         let job: Box<dyn FnOnce() -> NodeDone + Send> =
             if let Some(recorded) = options.replaced.get(&i) {
@@ -294,8 +317,8 @@ pub fn run(
         let _ = m.join();
     }
     let _ = beating.join();
-    let (per_node, drops) = joined?;
-    let mut report = RunReport::new(df, per_node.into_iter().flatten(), drops, started);
+    let (per_node, ended) = joined?;
+    let mut report = RunReport::new(df, per_node.into_iter().flatten(), ended, started);
     report.stopped = stop.load(Ordering::Relaxed);
     Ok(report)
 }
@@ -388,22 +411,25 @@ fn spawn_progress_line(
     })
 }
 
-/// Per node its streams, and the lossy inputs' drops; or every node's error.
-type Joined = (Vec<Vec<(StreamDigest, Vec<Message>)>>, Vec<(String, u64)>);
+/// Per node its streams, and what the nodes said when they ended; or every node's error.
+type Joined = (Vec<Vec<(StreamDigest, Vec<Message>)>>, Ended);
 
 fn join_nodes(
     handles: Vec<(String, std::thread::JoinHandle<NodeDone>)>,
 ) -> Result<Joined, RunError> {
     let mut errors = Vec::new();
     let mut per_node = Vec::new();
-    let mut drops = Vec::new();
+    let mut ended = Ended::default();
     for (id, handle) in handles {
         match handle.join() {
             Ok(done) => {
                 if let Err(NodeExit::Failed(e)) = done.result {
                     errors.push(e);
                 }
-                drops.extend(done.drops);
+                ended.extend(Ended {
+                    drops: done.drops,
+                    spans: done.spans,
+                });
                 per_node.push(done.streams);
             }
             Err(panic) => {
@@ -417,14 +443,14 @@ fn join_nodes(
         }
     }
     match errors.len() {
-        0 => Ok((per_node, drops)),
+        0 => Ok((per_node, ended)),
         1 => Err(errors.remove(0)),
         _ => Err(RunError::Many(errors)),
     }
 }
 
 /// Runs node `index` of `df` on this thread, reading `inputs` and writing to `sinks`: the
-/// body of a node process. Returns the lossy-input drops.
+/// body of a node process. Returns its lossy inputs' drops and its spans on `clock`.
 pub(crate) fn run_node(
     df: &Dataflow,
     index: usize,
@@ -433,7 +459,8 @@ pub(crate) fn run_node(
     pace: Option<Instant>,
     stop: &AtomicBool,
     (pulse, confirmed): (Pulse, bool),
-) -> Result<Vec<(String, u64)>, RunError> {
+    clock: Clock,
+) -> Result<Ended, RunError> {
     let node = &df.nodes[index];
     let outputs = Outputs::new(node, vec![0; node.spec.outputs.len()], sinks, false, None);
     let worker = Worker::new(
@@ -443,13 +470,17 @@ pub(crate) fn run_node(
         Chaos::new(None, index),
         Arc::default(),
         (pulse, confirmed),
+        clock,
     );
     let done = match node.source {
         Some(source) => worker.source(source, pace, stop),
         None => worker.reactive(inputs),
     };
     match done.result {
-        Ok(()) => Ok(done.drops),
+        Ok(()) => Ok(Ended {
+            drops: done.drops,
+            spans: done.spans,
+        }),
         Err(NodeExit::Failed(e)) => Err(e),
         Err(NodeExit::Upstream(UpstreamFailed)) => Err(RunError::UpstreamGone {
             node: node.id.clone(),

@@ -6,6 +6,7 @@ use super::{Event, Message, NodeExit, Progress, RunError, UpstreamFailed};
 use crate::dataflow::{Input, Node, Source};
 use crate::descriptor::{QueueMode, Trigger};
 use crate::digest::StreamDigest;
+use crate::profile::{Clock, Span, Work};
 use crossbeam_channel::{Receiver, Select, TryRecvError};
 use dallebot_node::{Context, InputSlot, Operator, Pulse, Reaction};
 use dallebot_shm::{Time, format_nanos};
@@ -68,14 +69,17 @@ pub(super) struct NodeDone {
     pub(super) streams: Vec<(StreamDigest, Vec<Message>)>,
     /// `(node.input, dropped)` for lossy inputs that dropped messages.
     pub(super) drops: Vec<(String, u64)>,
+    /// Its build and each reaction, timed.
+    pub(super) spans: Vec<Span>,
     pub(super) result: Result<(), NodeExit>,
 }
 
 impl NodeDone {
-    fn new(outputs: Outputs, result: Result<(), NodeExit>) -> NodeDone {
+    fn new(outputs: Outputs, spans: Vec<Span>, result: Result<(), NodeExit>) -> NodeDone {
         NodeDone {
             streams: outputs.finish(),
             drops: Vec::new(),
+            spans,
             result,
         }
     }
@@ -91,6 +95,8 @@ pub(super) struct Worker {
     reacted: Option<(Time, u32)>,
     pulse: Pulse,
     confirmed: bool,
+    clock: Clock,
+    spans: Vec<Span>,
 }
 
 impl Worker {
@@ -101,6 +107,7 @@ impl Worker {
         chaos: Chaos,
         progress: Arc<Progress>,
         (pulse, confirmed): (Pulse, bool),
+        clock: Clock,
     ) -> Worker {
         Worker {
             node: node.clone(),
@@ -111,11 +118,17 @@ impl Worker {
             reacted: None,
             pulse,
             confirmed,
+            clock,
+            spans: Vec::new(),
         }
     }
 
-    fn build(&self) -> Result<Box<dyn Operator>, RunError> {
-        (self.node.spec.build)(&self.node.params).map_err(|error| RunError::Build {
+    fn build(&mut self) -> Result<Box<dyn Operator>, RunError> {
+        let (built, span) = self.clock.time(&self.node.id, Work::Build, || {
+            (self.node.spec.build)(&self.node.params)
+        });
+        self.spans.push(span);
+        built.map_err(|error| RunError::Build {
             node: self.node.id.clone(),
             operator: self.node.spec.name.to_owned(),
             error,
@@ -144,20 +157,24 @@ impl Worker {
                 streamed.1.get_or_insert(e);
             })
         };
-        let result = op.react(&mut Context::new(Reaction {
-            node_id: &self.node.id,
-            time,
-            seed: self.seed,
-            index,
-            params: &self.node.params,
-            inputs,
-            outputs: &self.node.spec.outputs,
-            sent: &mut sent,
-            deliver: Some(&mut deliver),
-            hook: Some(&mut hook),
-            pulse: Some(&self.pulse),
-            confirmed: self.confirmed,
-        }));
+        let work = Work::React { time, index };
+        let (result, span) = self.clock.time(&self.node.id, work, || {
+            op.react(&mut Context::new(Reaction {
+                node_id: &self.node.id,
+                time,
+                seed: self.seed,
+                index,
+                params: &self.node.params,
+                inputs,
+                outputs: &self.node.spec.outputs,
+                sent: &mut sent,
+                deliver: Some(&mut deliver),
+                hook: Some(&mut hook),
+                pulse: Some(&self.pulse),
+                confirmed: self.confirmed,
+            }))
+        });
+        self.spans.push(span);
         // A delivery that failed is the cause of whatever the operator made of it.
         if let Some(e) = streamed.1 {
             return Err(e);
@@ -209,7 +226,7 @@ impl Worker {
             Ok(())
         })();
         let end = self.outputs.advance(Time::END).map_err(NodeExit::Failed);
-        NodeDone::new(self.outputs, result.and(end))
+        NodeDone::new(self.outputs, self.spans, result.and(end))
     }
 
     /// Stands in for a node with its recorded outputs, in recorded order.
@@ -236,7 +253,7 @@ impl Worker {
             }
             self.outputs.advance(Time::END)
         })();
-        NodeDone::new(self.outputs, result.map_err(NodeExit::Failed))
+        NodeDone::new(self.outputs, Vec::new(), result.map_err(NodeExit::Failed))
     }
 
     pub(super) fn reactive(mut self, rxs: Vec<Option<Receiver<Event>>>) -> NodeDone {
@@ -291,6 +308,7 @@ impl Worker {
         NodeDone {
             streams: self.outputs.finish(),
             drops,
+            spans: self.spans,
             result,
         }
     }

@@ -4,13 +4,13 @@
 //! carries the protocol version, the run and the sender, encoded and checked here only.
 
 use super::{Launch, RunId, setup_err};
-use crate::executor::RunError;
+use crate::executor::{Ended, RunError};
 use dallebot_shm::net::Net;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 /// Bumped whenever a message changes; both ends must speak the same.
-pub const PROTOCOL: u32 = 3;
+pub const PROTOCOL: u32 = 4;
 
 /// Lines on a node process's stdout that start with this are for its launcher; any other
 /// line is the node's own output.
@@ -35,8 +35,8 @@ pub enum ToNode {
 pub enum FromNode {
     /// Its ports exist and its subscribers are connected: nothing sent from now on is lost.
     Ready,
-    /// It ended; `(node.input, dropped)` for lossy inputs that dropped messages.
-    Done { drops: Vec<(String, u64)> },
+    /// It ended: its lossy inputs' drops and its timed work.
+    Done(Ended),
     /// It failed, and why.
     Failed { error: String },
 }
@@ -62,8 +62,11 @@ pub enum ToDaemon {
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum FromDaemon {
     Ready,
-    Finished { drops: Vec<(String, u64)> },
-    Failed { error: String },
+    /// Its nodes ended: their lossy inputs' drops and their timed work.
+    Finished(Ended),
+    Failed {
+        error: String,
+    },
 }
 
 /// A message with who sent it, for which run, in which protocol version.
@@ -192,6 +195,8 @@ mod tests {
     use super::*;
     use crate::process::Placement;
 
+    use crate::profile::{Span, Work};
+
     fn run() -> RunId {
         RunId::parse("r0123456789abcdef").unwrap()
     }
@@ -200,9 +205,19 @@ mod tests {
     fn every_message_round_trips_through_its_encoding() {
         for body in [
             FromNode::Ready,
-            FromNode::Done {
+            FromNode::Done(Ended {
                 drops: vec![("a.in".into(), 3)],
-            },
+                spans: vec![Span {
+                    node: "camera".into(),
+                    work: Work::React {
+                        time: dallebot_shm::Time::at(5),
+                        index: 1,
+                    },
+                    start_ns: 1,
+                    wall_ns: 2,
+                    cpu_ns: Some(3),
+                }],
+            }),
             FromNode::Failed {
                 error: "line one\nline two".into(),
             },
@@ -241,7 +256,7 @@ mod tests {
             let e = Envelope::new(&run(), "coordinator", body);
             assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
         }
-        let e = Envelope::new(&run(), "arm-pc", FromDaemon::Finished { drops: vec![] });
+        let e = Envelope::new(&run(), "arm-pc", FromDaemon::Finished(Ended::default()));
         assert_eq!(Envelope::from_bytes(&e.to_bytes()), Ok(e));
     }
 

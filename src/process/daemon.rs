@@ -14,7 +14,7 @@ use super::launcher::{Launcher, sweep_dead};
 use super::placement::domain_id;
 use super::{Launch, POLL, RunId, TlsPaths, VERSION, setup_err};
 use crate::dataflow::Dataflow;
-use crate::executor::RunError;
+use crate::executor::{Ended, RunError};
 use crossbeam_channel::{Receiver, Sender};
 use dallebot_node::PULSE_PERIOD;
 use dallebot_shm::ipc::Domain;
@@ -233,7 +233,7 @@ impl Daemon<'_> {
             let result = run_here(&net, &machine, mesh, &exe, &launch, &df, &rx);
             let _ = Domain::remove(&domain_id(&run, Some(&machine)));
             let status = match result {
-                Ok(drops) => FromDaemon::Finished { drops },
+                Ok(ended) => FromDaemon::Finished(ended),
                 Err(e) => {
                     eprintln!("daemon `{machine}`: run `{run}`: {e}");
                     FromDaemon::Failed {
@@ -280,7 +280,7 @@ fn run_here(
     launch: &Launch,
     df: &Dataflow,
     commands: &Receiver<ToDaemon>,
-) -> Result<Vec<(String, u64)>, RunError> {
+) -> Result<Ended, RunError> {
     let run = &launch.run;
     let coordinator = follow_coordinator(net, run)?;
     await_mesh(net, df, mesh)?;
@@ -318,7 +318,7 @@ fn run_here(
         }
         launcher.poll(PULSE_PERIOD / 2)?;
     }
-    Ok(launcher.drops().to_vec())
+    Ok(launcher.ended().clone())
 }
 
 /// Follows the coordinator's liveliness token; it must be there when the run is deployed.

@@ -4,7 +4,7 @@
 use super::control::{Envelope, FromNode, ToNode};
 use super::{Launch, POLL, READY_TIMEOUT, RunId, setup_err};
 use crate::dataflow::Dataflow;
-use crate::executor::RunError;
+use crate::executor::{Ended, RunError};
 use crossbeam_channel::{Receiver, Sender};
 use dallebot_shm::ipc::Domain;
 use std::collections::VecDeque;
@@ -61,7 +61,7 @@ pub struct Launcher {
     run: RunId,
     children: Vec<NodeChild>,
     heard: Receiver<Heard>,
-    drops: Vec<(String, u64)>,
+    ended: Ended,
     /// The descriptor and launch files the node processes read, removed with the launcher.
     files: Vec<PathBuf>,
 }
@@ -83,7 +83,7 @@ impl Launcher {
             run: launch.run.clone(),
             children: Vec::new(),
             heard,
-            drops: Vec::new(),
+            ended: Ended::default(),
             files: vec![descriptor.clone(), launch_file.clone()],
         };
         std::fs::write(&descriptor, &df.descriptor_text).map_err(setup_err)?;
@@ -118,7 +118,7 @@ impl Launcher {
                     )));
                 }
                 Ok(Heard::Closed(k)) => return Err(self.children[k].crashed()),
-                Ok(Heard::Said(_, FromNode::Done { .. })) | Err(_) => {}
+                Ok(Heard::Said(_, FromNode::Done(_))) | Err(_) => {}
             }
             if Instant::now() > deadline {
                 let waiting: Vec<&str> = self
@@ -151,9 +151,9 @@ impl Launcher {
     /// Handles what the nodes said within `timeout`; an error ends the run.
     pub fn poll(&mut self, timeout: Duration) -> Result<(), RunError> {
         match self.heard.recv_timeout(timeout) {
-            Ok(Heard::Said(k, FromNode::Done { drops })) => {
+            Ok(Heard::Said(k, FromNode::Done(ended))) => {
                 self.children[k].done = true;
-                self.drops.extend(drops);
+                self.ended.extend(ended);
             }
             Ok(Heard::Said(k, FromNode::Failed { error })) => {
                 self.children[k].done = true;
@@ -167,8 +167,9 @@ impl Launcher {
         Ok(())
     }
 
-    pub fn drops(&self) -> &[(String, u64)] {
-        &self.drops
+    /// What the node processes that ended said: drops and timed work.
+    pub fn ended(&self) -> &Ended {
+        &self.ended
     }
 }
 

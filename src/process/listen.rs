@@ -5,7 +5,7 @@ use super::ends::{Ends, Incoming, incoming};
 use super::{POLL, READY_TIMEOUT, setup_err};
 use crate::dataflow::Dataflow;
 use crate::digest::StreamDigest;
-use crate::executor::{Message, RunError, RunReport, Tap};
+use crate::executor::{Ended, Message, RunError, RunReport, Tap};
 use dallebot_shm::wire::WireEvent;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -81,7 +81,7 @@ impl Listeners {
         self,
         df: &Dataflow,
         started: Instant,
-        drops: Vec<(String, u64)>,
+        ended: Ended,
     ) -> Result<RunReport, RunError> {
         let deadline = Instant::now() + END_GRACE;
         while Instant::now() < deadline && !self.handles.iter().all(|h| h.is_finished()) {
@@ -96,7 +96,7 @@ impl Listeners {
                     .map_err(setup_err)?,
             );
         }
-        Ok(RunReport::new(df, seen, drops, started))
+        Ok(RunReport::new(df, seen, ended, started))
     }
 
     pub(super) fn abort(self) {

@@ -33,7 +33,7 @@ pub(super) fn coordinate_local(
     let listeners = Listeners::start(c.df, subs, tap, c.options.collect);
     launcher.tell_all(ToNode::Start);
     match supervise(&mut launcher, c.options) {
-        Ok(()) => listeners.finish(c.df, started, launcher.drops().to_vec()),
+        Ok(()) => listeners.finish(c.df, started, launcher.ended().clone()),
         Err(e) => {
             drop(launcher);
             listeners.abort();

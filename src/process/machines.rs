@@ -13,14 +13,12 @@ use super::listen::{Listeners, connect_all, subscribe_all};
 use super::placement::domain_id;
 use super::{Coordination, POLL, ProcessOptions, READY_TIMEOUT, RunId, VERSION, setup_err};
 use crate::dataflow::Dataflow;
-use crate::executor::{RunError, RunReport, Tap};
+use crate::executor::{Ended, RunError, RunReport, Tap};
 use dallebot_node::PULSE_PERIOD;
 use dallebot_shm::ipc::Domain;
 use dallebot_shm::net::{Net, NetInbox, NetWatch};
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
-
-type Drops = Vec<(String, u64)>;
 
 /// After a stop (Ctrl-C), machines that have not finished in this long are aborted.
 const STOP_GRACE: Duration = Duration::from_secs(10);
@@ -58,7 +56,7 @@ pub(super) fn coordinate_machines(
     }
     let listeners = Listeners::start(df, subs, tap, options.collect);
     match machines.supervise(options) {
-        Ok(drops) => listeners.finish(df, started, drops),
+        Ok(ended) => listeners.finish(df, started, ended),
         Err(e) => {
             machines.tell_all(ToDaemon::Abort);
             listeners.abort();
@@ -283,7 +281,7 @@ impl<'a> Machines<'a> {
     /// Starts every machine and follows them until all have finished, beating the run's
     /// pulse from a thread per machine (a machine whose link is slow delays no other's);
     /// a stop request is passed on once. Returns the lossy inputs' drops of all machines.
-    fn supervise(&self, options: &ProcessOptions) -> Result<Drops, RunError> {
+    fn supervise(&self, options: &ProcessOptions) -> Result<Ended, RunError> {
         for m in &self.df.machines {
             self.tell(&m.name, ToDaemon::Start)?;
         }
@@ -305,9 +303,9 @@ impl<'a> Machines<'a> {
         })
     }
 
-    fn follow(&self, options: &ProcessOptions) -> Result<Drops, RunError> {
+    fn follow(&self, options: &ProcessOptions) -> Result<Ended, RunError> {
         let mut finished = BTreeSet::new();
-        let mut drops = Vec::new();
+        let mut ended = Ended::default();
         let mut stopping: Option<Instant> = None;
         while finished.len() < self.df.machines.len() {
             match stopping {
@@ -333,8 +331,8 @@ impl<'a> Machines<'a> {
                 _ => {}
             }
             match self.watch("during the run")? {
-                Some((m, FromDaemon::Finished { drops: d })) => {
-                    drops.extend(d);
+                Some((m, FromDaemon::Finished(e))) => {
+                    ended.extend(e);
                     finished.insert(m);
                 }
                 Some((m, FromDaemon::Failed { error })) => {
@@ -343,6 +341,6 @@ impl<'a> Machines<'a> {
                 _ => {}
             }
         }
-        Ok(drops)
+        Ok(ended)
     }
 }

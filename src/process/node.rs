@@ -9,7 +9,8 @@ use super::placement::domain_id;
 use super::{Launch, POLL, READY_TIMEOUT, setup_err};
 use crate::dataflow::{Dataflow, Input, StreamRef};
 use crate::descriptor::QueueMode;
-use crate::executor::{self, Event, RunError, Sink};
+use crate::executor::{self, Ended, Event, RunError, Sink};
+use crate::profile::Clock;
 use crossbeam_channel::Receiver;
 use dallebot_node::Pulse;
 use dallebot_shm::ipc::Domain;
@@ -38,12 +39,12 @@ pub fn node_process(descriptor: &Path, launch: &Path, node_id: &str) -> bool {
         node_main(&df, &launch, node_id)
     });
     let said = match ran {
-        Ok(drops) => FromNode::Done { drops },
+        Ok(ended) => FromNode::Done(ended),
         Err(e) => FromNode::Failed {
             error: e.to_string(),
         },
     };
-    let ok = matches!(said, FromNode::Done { .. });
+    let ok = matches!(said, FromNode::Done(_));
     println!("{}", Envelope::new(&run, node_id, said).to_line());
     ok
 }
@@ -57,12 +58,8 @@ fn read_launch(path: &Path) -> Result<Launch, RunError> {
 }
 
 /// Runs one node: opens its ports, says it is ready, waits for the start and runs it to
-/// its end. Returns the lossy inputs' drops.
-pub fn node_main(
-    df: &Dataflow,
-    launch: &Launch,
-    node_id: &str,
-) -> Result<Vec<(String, u64)>, RunError> {
+/// its end. Returns its lossy inputs' drops and its timed work.
+pub fn node_main(df: &Dataflow, launch: &Launch, node_id: &str) -> Result<Ended, RunError> {
     let index = df
         .node_index(node_id)
         .ok_or_else(|| setup_err(format!("no node `{node_id}` in the descriptor")))?;
@@ -115,6 +112,7 @@ pub fn node_main(
         (!launch.fast).then_some(started),
         &stop,
         (pulse, launch.confirmed),
+        Clock::now(),
     );
     // Closing the session can lose what it has not sent yet (QUIC drops it): wait until
     // every remote subscriber has seen each stream's end, as it says by withdrawing its

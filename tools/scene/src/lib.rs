@@ -16,6 +16,7 @@
 pub mod class;
 pub mod instance;
 pub mod noise;
+pub mod par;
 pub mod render;
 pub mod setting;
 pub mod synth;

@@ -248,25 +248,42 @@ fn on_table(scene: &Scene, u: f64, v: f64) -> bool {
         && v < k.height as f64 - b as f64
 }
 
+/// One row of a rendering, before shadows and shading.
+struct Row {
+    labels: Vec<u16>,
+    /// Per object.
+    footprint: Vec<Vec<bool>>,
+    colour: Vec<[f32; 3]>,
+    object_weight: Vec<f32>,
+    depth: Vec<u16>,
+}
+
+impl Row {
+    fn new(w: usize, objects: usize) -> Row {
+        Row {
+            labels: vec![0; w],
+            footprint: vec![vec![false; w]; objects],
+            colour: vec![[0.0; 3]; w],
+            object_weight: vec![0.0; w],
+            depth: vec![0; w],
+        }
+    }
+}
+
 /// Renders `scene`.
 pub fn render(scene: &Scene) -> Rendered {
     let cam = &scene.camera;
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let boxes = boxes(scene);
     let n = scene.objects.len();
-    let mut labels = vec![0u16; (w * h) as usize];
-    // Full footprints (also where covered by another object), for shadows.
-    let mut footprint = vec![vec![false; (w * h) as usize]; n];
-    let mut colour = vec![[0f32; 3]; (w * h) as usize];
-    let mut object_weight = vec![0f32; (w * h) as usize];
-    let mut depth = DepthImage::new(w, h);
     let centre_light = |x: f64, y: f64| -> f32 {
         let (s, c) = scene.table.light_angle.sin_cos();
         (1.0 + scene.table.light_gradient * (c * x + s * y) / 0.27) as f32
     };
-    for v in 0..h {
+    // Rows are independent: they are drawn on every core and put together in order.
+    let rows = crate::par::rows(h, |v| {
+        let mut row = Row::new(w as usize, n);
         for u in 0..w {
-            let i = (v * w + u) as usize;
             let (uc, vc) = (u as f64 + 0.5, v as f64 + 0.5);
             let p = cam
                 .on_plane(uc, vc, 0.0)
@@ -275,31 +292,51 @@ pub fn render(scene: &Scene) -> Rendered {
                 let b = boxes[k];
                 if (u as i64) >= b.0 && (u as i64) < b.2 && (v as i64) >= b.1 && (v as i64) < b.3 {
                     let (lx, ly) = scene.objects[k].pose.inverse_apply(p.x, p.y);
-                    footprint[k][i] = scene.objects[k].instance.surface(lx, ly).is_some();
+                    row.footprint[k][u as usize] =
+                        scene.objects[k].instance.surface(lx, ly).is_some();
                 }
             }
             let table_here = on_table(scene, uc, vc);
             let top = hit(scene, &boxes, uc, vc, p.x, p.y).filter(|_| table_here);
-            if let Some((k, s)) = top {
-                labels[i] = k as u16 + 1;
-                let q = cam.on_plane(uc, vc, s.height).unwrap_or(p);
-                depth.put_pixel(u, v, Luma([(cam.depth_of(q) * 1000.0).round() as u16]));
+            let z = if let Some((k, s)) = top {
+                row.labels[u as usize] = k as u16 + 1;
+                s.height
+            } else if table_here {
+                0.0
             } else {
-                let z = if table_here { 0.0 } else { FLOOR };
-                let q = cam.on_plane(uc, vc, z).unwrap_or(p);
-                depth.put_pixel(u, v, Luma([(cam.depth_of(q) * 1000.0).round() as u16]));
-            }
+                FLOOR
+            };
+            let q = cam.on_plane(uc, vc, z).unwrap_or(p);
+            row.depth[u as usize] = (cam.depth_of(q) * 1000.0).round() as u16;
             let (acc, on_object) = supersample(scene, &boxes, u, v, p);
             let norm = 1.0 / (SUB * SUB) as f32;
             let light = centre_light(p.x, p.y);
-            colour[i] = [
+            row.colour[u as usize] = [
                 acc[0] * norm * light,
                 acc[1] * norm * light,
                 acc[2] * norm * light,
             ];
-            object_weight[i] = on_object * norm;
+            row.object_weight[u as usize] = on_object * norm;
         }
+        row
+    });
+    let size = (w * h) as usize;
+    let mut labels = Vec::with_capacity(size);
+    // Full footprints (also where covered by another object), for shadows.
+    let mut footprint = vec![Vec::with_capacity(size); n];
+    let mut colour = Vec::with_capacity(size);
+    let mut object_weight = Vec::with_capacity(size);
+    let mut depth_mm = Vec::with_capacity(size);
+    for row in rows {
+        labels.extend(row.labels);
+        for (all, of_row) in footprint.iter_mut().zip(row.footprint) {
+            all.extend(of_row);
+        }
+        colour.extend(row.colour);
+        object_weight.extend(row.object_weight);
+        depth_mm.extend(row.depth);
     }
+    let depth = DepthImage::from_raw(w, h, depth_mm).expect("a depth for every pixel");
     let shadow = shadows(scene, &footprint, w, h);
     Rendered {
         rgb: shade(scene, &colour, &object_weight, &shadow),

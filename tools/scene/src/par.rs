@@ -1,0 +1,36 @@
+//! Rows of an image computed on every core, in order: the result does not depend on how
+//! many cores there are or which finishes first.
+
+/// `f` of each row `0..h`, in row order, with the rows split in contiguous bands, one per
+/// core.
+pub fn rows<T: Send>(h: u32, f: impl Fn(u32) -> T + Sync) -> Vec<T> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
+    let band = h.div_ceil(cores.clamp(1, h.max(1)));
+    if band >= h {
+        return (0..h).map(f).collect();
+    }
+    let f = &f;
+    std::thread::scope(|s| {
+        let running: Vec<_> = (0..h)
+            .step_by(band as usize)
+            .map(|first| s.spawn(move || (first..(first + band).min(h)).map(f).collect::<Vec<T>>()))
+            .collect();
+        running
+            .into_iter()
+            .flat_map(|r| r.join().expect("a band of rows panicked"))
+            .collect()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn rows_come_back_in_order_for_any_height() {
+        for h in [0, 1, 2, 3, 7, 480] {
+            assert_eq!(
+                super::rows(h, |v| v * 2),
+                (0..h).map(|v| v * 2).collect::<Vec<_>>()
+            );
+        }
+    }
+}
