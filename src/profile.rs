@@ -9,6 +9,7 @@
 use dallebot_shm::Time;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::time::{Duration, Instant, SystemTime};
 
 /// What a node was doing.
@@ -140,10 +141,14 @@ impl Profile {
         }
     }
 
-    /// Per node, in `order` (node ids; nodes without spans are left out).
-    pub fn totals(&self, order: &[&str]) -> Vec<NodeTotals> {
+    /// Per node, in the order of their first reaction (nodes that never reacted last).
+    pub fn totals(&self) -> Vec<NodeTotals> {
         let mut by_node: BTreeMap<&str, NodeTotals> = BTreeMap::new();
+        let mut first_reaction: BTreeMap<&str, u64> = BTreeMap::new();
         for s in &self.spans {
+            if let Work::React { .. } = s.work {
+                first_reaction.entry(&s.node).or_insert(s.start_ns);
+            }
             let t = by_node.entry(&s.node).or_insert_with(|| NodeTotals {
                 node: s.node.clone(),
                 build_ns: 0,
@@ -162,18 +167,17 @@ impl Profile {
             }
             t.cpu_ns = t.cpu_ns.zip(s.cpu_ns).map(|(a, b)| a + b);
         }
-        let mut totals: Vec<NodeTotals> =
-            order.iter().filter_map(|id| by_node.remove(id)).collect();
-        totals.extend(by_node.into_values());
+        let mut totals: Vec<NodeTotals> = by_node.into_values().collect();
+        totals.sort_by_key(|t| first_reaction.get(t.node.as_str()).copied().unwrap_or(u64::MAX));
         totals
     }
 
     /// The table `--profile` prints: per node its build, reactions, CPU and share of the
     /// run's wall time, then the sum against the wall time.
-    pub fn table(&self, order: &[&str]) -> String {
+    pub fn table(&self) -> String {
         let ms = |ns: u64| format!("{:.1}", ns as f64 / 1e6);
         let wall = self.wall_ns.max(1) as f64;
-        let totals = self.totals(order);
+        let totals = self.totals();
         let width = totals
             .iter()
             .map(|t| t.node.len())
@@ -211,6 +215,103 @@ impl Profile {
     pub fn busy_ns(&self) -> u64 {
         self.spans.iter().map(|s| s.wall_ns).sum()
     }
+
+    /// The run as a timeline: a row per node, a bar per span, coloured by node. The solid
+    /// part of a bar is the node's CPU time, the pale rest is waiting (for a service, for
+    /// the node's own threads, for a core); a build is outlined.
+    pub fn timeline_svg(&self) -> String {
+        use std::fmt::Write;
+        let totals = self.totals();
+        let (label_w, row_h, plot_w) = (110.0, 22.0, 760.0);
+        let height = row_h * totals.len() as f64 + 34.0;
+        let wall = self.wall_ns.max(1) as f64;
+        let x = |ns: u64| label_w + plot_w * ns.saturating_sub(self.started_ns) as f64 / wall;
+        let mut svg = format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">",
+            label_w + plot_w + 10.0
+        );
+        // Ticks at a round step, about eight over the run.
+        let step_ms = [1u64, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 60_000]
+            .into_iter()
+            .find(|s| wall / 1e6 / *s as f64 <= 8.0)
+            .unwrap_or(60_000);
+        let axis_y = row_h * totals.len() as f64 + 4.0;
+        let mut t = 0;
+        while (t * 1_000_000) as f64 <= wall {
+            let tx = label_w + plot_w * (t * 1_000_000) as f64 / wall;
+            let _ = write!(
+                svg,
+                "<line x1=\"{tx:.1}\" y1=\"0\" x2=\"{tx:.1}\" y2=\"{axis_y}\" stroke=\"#ddd\"/><text x=\"{tx:.1}\" y=\"{}\" text-anchor=\"middle\">{t} ms</text>",
+                axis_y + 14.0
+            );
+            t += step_ms;
+        }
+        for (row, node) in totals.iter().enumerate() {
+            let y = row_h * row as f64;
+            // Hues spread round the wheel by the golden angle: neighbours never look alike.
+            let hue = (row as f64 * 137.508) % 360.0;
+            let _ = write!(
+                svg,
+                "<text x=\"4\" y=\"{:.1}\">{}</text>",
+                y + row_h * 0.68,
+                escape(&node.node)
+            );
+            for s in self.spans.iter().filter(|s| s.node == node.node) {
+                let (x0, x1) = (x(s.start_ns), x(s.start_ns + s.wall_ns));
+                let width = (x1 - x0).max(1.0);
+                let cpu = s.cpu_ns.map_or(width, |c| width * (c as f64 / s.wall_ns.max(1) as f64).min(1.0));
+                let what = match s.work {
+                    Work::Build => "build".to_owned(),
+                    Work::React { time, index } => format!("reaction {index} at t={time}"),
+                };
+                let outline = if s.work == Work::Build { " stroke=\"#333\" stroke-dasharray=\"2 2\"" } else { "" };
+                let _ = write!(
+                    svg,
+                    "<g><title>{}: {what}, {:.1} ms wall, CPU {}</title><rect x=\"{x0:.1}\" y=\"{:.1}\" width=\"{width:.1}\" height=\"{:.1}\" fill=\"hsl({hue:.0},60%,80%)\"{outline}/><rect x=\"{x0:.1}\" y=\"{:.1}\" width=\"{cpu:.1}\" height=\"{:.1}\" fill=\"hsl({hue:.0},60%,45%)\"/></g>",
+                    escape(&node.node),
+                    s.wall_ns as f64 / 1e6,
+                    s.cpu_ns.map_or("unknown".into(), |c| format!("{:.1} ms", c as f64 / 1e6)),
+                    y + 3.0,
+                    row_h - 6.0,
+                    y + 3.0,
+                    row_h - 6.0,
+                );
+            }
+        }
+        svg.push_str("</svg>");
+        svg
+    }
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+}
+
+/// Marks the timeline's section in a report, so that a report gets one however often it
+/// is added.
+const TIMELINE_START: &str = "<!-- dallebot timeline -->";
+const TIMELINE_END: &str = "<!-- end of the dallebot timeline -->";
+
+/// Puts `profile`'s timeline into the HTML report at `report` (written by the run's
+/// `report` node, which cannot time the run it is part of), before `</body>` or in place of
+/// the timeline put there before.
+pub fn add_timeline(report: &Path, profile: &Profile) -> std::io::Result<()> {
+    let html = std::fs::read_to_string(report)?;
+    let section = format!(
+        "{TIMELINE_START}<h2>Where the time went</h2><p>{:.0} ms in all. One row per node, one bar per reaction (a dashed outline: building the node); the solid part is the node's own CPU time, the pale rest waiting (for a generator service, for the node's threads, for a core). Hover a bar for its numbers; <code>dallebot inspect --profile</code> prints them.</p>{}{TIMELINE_END}",
+        profile.wall_ns as f64 / 1e6,
+        profile.timeline_svg()
+    );
+    let html = match (html.find(TIMELINE_START), html.find(TIMELINE_END)) {
+        (Some(a), Some(b)) if a < b => {
+            format!("{}{section}{}", &html[..a], &html[b + TIMELINE_END.len()..])
+        }
+        _ => match html.rfind("</body>") {
+            Some(at) => format!("{}{section}{}", &html[..at], &html[at..]),
+            None => format!("{html}{section}"),
+        },
+    };
+    std::fs::write(report, html)
 }
 
 #[cfg(test)]
@@ -248,19 +349,51 @@ mod tests {
             ],
         );
         assert_eq!(p.spans[0].work, Work::Build, "sorted by start");
-        let t = p.totals(&["b", "a"]);
-        assert_eq!(t[0].node, "b");
+        let t = p.totals();
+        assert_eq!(t[0].node, "a", "a reacted first");
+        let t = [t[1].clone(), t[0].clone()];
         assert_eq!((t[0].reactions, t[0].react_ns), (2, 60_000_000));
         assert_eq!((t[0].longest_ns, t[0].cpu_ns), (40_000_000, None));
         assert_eq!((t[1].build_ns, t[1].react_ns), (10_000_000, 15_000_000));
         assert_eq!(t[1].cpu_ns, Some(24_000_000));
         assert_eq!(p.busy_ns(), 85_000_000);
-        let table = p.table(&["a", "b"]);
+        let table = p.table();
         assert!(table.lines().nth(1).unwrap().starts_with("a "), "{table}");
         assert!(
             table.ends_with("nodes' totals 85.0 ms of the run's 100.0 ms wall time (85.0%); CPU is the node's own thread"),
             "{table}"
         );
+    }
+
+    #[test]
+    fn the_timeline_has_a_row_per_node_and_a_bar_per_span_and_is_put_in_the_report_once() {
+        let started = Instant::now();
+        let mut p = Profile::new(
+            started,
+            Duration::from_millis(100),
+            vec![
+                span("camera", Work::Build, 0, 2, Some(2)),
+                span("camera", react(0), 2, 40, Some(40)),
+                span("imagine <svc>", react(0), 42, 50, Some(5)),
+            ],
+        );
+        p.started_ns = 0;
+        let svg = p.timeline_svg();
+        assert_eq!(svg.matches("<g>").count(), 3, "{svg}");
+        assert!(svg.contains(">imagine &lt;svc&gt;</text>"), "{svg}");
+        // The service's wait: a pale bar of 50 ms with a solid tenth.
+        assert!(svg.contains("width=\"380.0\""), "{svg}");
+        assert!(svg.contains("width=\"38.0\""), "{svg}");
+        let dir = std::env::temp_dir().join(format!("dallebot-timeline-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let report = dir.join("report.html");
+        std::fs::write(&report, "<html><body><h1>r</h1></body></html>").unwrap();
+        add_timeline(&report, &p).unwrap();
+        add_timeline(&report, &p).unwrap();
+        let html = std::fs::read_to_string(&report).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(html.matches("<svg").count(), 1, "{html}");
+        assert!(html.ends_with(&format!("{TIMELINE_END}</body></html>")), "{html}");
     }
 
     #[test]

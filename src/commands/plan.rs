@@ -126,9 +126,11 @@ pub(super) fn pipeline(set: &[String], record: Option<&Path>, collect: bool) -> 
         collect,
         ..RunOptions::default()
     };
-    Ok(dallebot::run_maybe_recorded(&df, record, |tap| {
+    let report = dallebot::run_maybe_recorded(&df, record, |tap| {
         executor::run(&df, options, tap)
-    })?)
+    })?;
+    super::run::add_timelines(&df, &report.profile);
+    Ok(report)
 }
 
 /// The `--set` overrides that point the embedded pipeline at a user's files.

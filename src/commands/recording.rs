@@ -81,6 +81,10 @@ pub struct InspectArgs {
     /// Machine-readable output.
     #[arg(long)]
     json: bool,
+    /// Where the recorded run's time went: per node its build, reactions and CPU time
+    /// (with `--json`, every timed span).
+    #[arg(long)]
+    profile: bool,
 }
 
 /// Exit 0 for a whole recording, 3 for a truncated one, 4 for a damaged one (what could be
@@ -88,7 +92,19 @@ pub struct InspectArgs {
 pub fn inspect(args: InspectArgs) -> Result<ExitCode> {
     let rec = Recording::open(&args.recording)?;
     let info = inspect::inspect(&rec);
-    if args.json {
+    if args.profile {
+        let Some(timing) = &rec.timing else {
+            anyhow::bail!(
+                "{} has no timing: the run failed, or an older dallebot recorded it",
+                args.recording.display()
+            );
+        };
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(timing)?);
+        } else {
+            println!("{}", timing.table());
+        }
+    } else if args.json {
         println!("{}", serde_json::to_string_pretty(&info)?);
     } else {
         print!("{info}");

@@ -11,7 +11,9 @@ use dallebot_bridge::motion::Event;
 use dallebot_operators::messages::ArmEvent;
 use dallebot_shm::Payload;
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use dallebot::dataflow::Dataflow;
+use dallebot::profile::Profile;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 #[derive(clap::Args)]
@@ -109,10 +111,25 @@ pub fn run(args: RunArgs) -> Result<()> {
         eprintln!("  lossy input {input} dropped {n} messages");
     }
     if args.profile {
-        let order: Vec<&str> = df.nodes.iter().map(|n| n.id.as_str()).collect();
-        println!("{}", report.profile.table(&order));
+        println!("{}", report.profile.table());
     }
+    add_timelines(&df, &report.profile);
     Ok(())
+}
+
+/// Puts the run's timeline into the reports its `report` nodes wrote on this machine.
+pub(super) fn add_timelines(df: &Dataflow, profile: &Profile) {
+    for node in df.nodes.iter().filter(|n| n.spec.name == "report") {
+        let Ok(out) = node.params.text("out") else {
+            continue;
+        };
+        let report = Path::new(out).join("report.html");
+        if report.is_file()
+            && let Err(e) = dallebot::profile::add_timeline(&report, profile)
+        {
+            eprintln!("could not add the run's timeline to {}: {e}", report.display());
+        }
+    }
 }
 
 /// Keeps the arm's last event while a run goes on, so that a run that fails while the arm

@@ -19,6 +19,9 @@ pub const MESSAGE_ENCODING: &str = "dallebot-envelope-bincode";
 pub const PROFILE: &str = "dallebot";
 const RUN_METADATA: &str = "dallebot.run";
 const SUMMARY_METADATA: &str = "dallebot.summary";
+/// The run's timing ([`crate::profile::Profile`] as JSON under `profile`): no digest or
+/// check depends on it.
+const TIMING_METADATA: &str = "dallebot.timing";
 const FORMAT_VERSION: &str = "1";
 
 mod read;
@@ -306,6 +309,15 @@ impl Recorder {
                             serde_json::to_string(&drops).expect("json"),
                         ),
                     ]),
+                })
+                .map_err(mcap_err)?;
+            s.writer
+                .write_metadata(&mcap::records::Metadata {
+                    name: TIMING_METADATA.into(),
+                    metadata: BTreeMap::from([(
+                        "profile".to_owned(),
+                        serde_json::to_string(&r.profile).expect("json"),
+                    )]),
                 })
                 .map_err(mcap_err)?;
         }

@@ -7,7 +7,10 @@
 //! and reading resumes at the next record that can be verified, so everything readable around
 //! a damaged chunk is recovered. A file that simply stops is truncated, not damaged.
 
-use super::{MESSAGE_ENCODING, PROFILE, RUN_METADATA, RecordError, SUMMARY_METADATA};
+use super::{
+    MESSAGE_ENCODING, PROFILE, RUN_METADATA, RecordError, SUMMARY_METADATA, TIMING_METADATA,
+};
+use crate::profile::Profile;
 use crate::digest::{StreamDigest, run_digest};
 use dallebot_shm::Envelope;
 use mcap::records::{Record, op};
@@ -112,6 +115,8 @@ pub struct Recording {
     pub reported_digest: Option<String>,
     /// The run was stopped (Ctrl-C): its timers ended where the recording ends.
     pub stopped: bool,
+    /// Where the run's time went, when it ended and its timing could be read.
+    pub timing: Option<Profile>,
 }
 
 /// A top-level record: its opcode, where it starts, and where its body lies.
@@ -290,6 +295,7 @@ fn dallebot_header_at_8(bytes: &[u8]) -> bool {
 struct Walk {
     run: Option<BTreeMap<String, String>>,
     summary: Option<BTreeMap<String, String>>,
+    timing: Option<Profile>,
     statistics: Option<u64>,
     profile_ok: bool,
     /// Channel id to its stream; stream order is channel order.
@@ -478,6 +484,9 @@ impl Walk {
             Record::Header(h) => self.profile_ok = h.profile == PROFILE,
             Record::Metadata(m) if m.name == RUN_METADATA => self.run = Some(m.metadata),
             Record::Metadata(m) if m.name == SUMMARY_METADATA => self.summary = Some(m.metadata),
+            Record::Metadata(m) if m.name == TIMING_METADATA => {
+                self.timing = m.metadata.get("profile").and_then(|p| serde_json::from_str(p).ok())
+            }
             Record::Channel(c) => {
                 if c.message_encoding != MESSAGE_ENCODING {
                     // Its messages still name their stream; only this record is lost.
@@ -660,6 +669,7 @@ impl Recording {
                 .unwrap_or_default(),
             reported_digest: summary.get("digest").cloned(),
             stopped: summary.get("stopped").is_some_and(|s| s == "true"),
+            timing: walk.timing.take(),
         };
         if walk.complete && rec.damage.is_empty() {
             rec.check_summary();
