@@ -168,7 +168,12 @@ impl Profile {
             t.cpu_ns = t.cpu_ns.zip(s.cpu_ns).map(|(a, b)| a + b);
         }
         let mut totals: Vec<NodeTotals> = by_node.into_values().collect();
-        totals.sort_by_key(|t| first_reaction.get(t.node.as_str()).copied().unwrap_or(u64::MAX));
+        totals.sort_by_key(|t| {
+            first_reaction
+                .get(t.node.as_str())
+                .copied()
+                .unwrap_or(u64::MAX)
+        });
         totals
     }
 
@@ -231,10 +236,12 @@ impl Profile {
             label_w + plot_w + 10.0
         );
         // Ticks at a round step, about eight over the run.
-        let step_ms = [1u64, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 60_000]
-            .into_iter()
-            .find(|s| wall / 1e6 / *s as f64 <= 8.0)
-            .unwrap_or(60_000);
+        let step_ms = [
+            1u64, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 60_000,
+        ]
+        .into_iter()
+        .find(|s| wall / 1e6 / *s as f64 <= 8.0)
+        .unwrap_or(60_000);
         let axis_y = row_h * totals.len() as f64 + 4.0;
         let mut t = 0;
         while (t * 1_000_000) as f64 <= wall {
@@ -259,18 +266,25 @@ impl Profile {
             for s in self.spans.iter().filter(|s| s.node == node.node) {
                 let (x0, x1) = (x(s.start_ns), x(s.start_ns + s.wall_ns));
                 let width = (x1 - x0).max(1.0);
-                let cpu = s.cpu_ns.map_or(width, |c| width * (c as f64 / s.wall_ns.max(1) as f64).min(1.0));
+                let cpu = s.cpu_ns.map_or(width, |c| {
+                    width * (c as f64 / s.wall_ns.max(1) as f64).min(1.0)
+                });
                 let what = match s.work {
                     Work::Build => "build".to_owned(),
                     Work::React { time, index } => format!("reaction {index} at t={time}"),
                 };
-                let outline = if s.work == Work::Build { " stroke=\"#333\" stroke-dasharray=\"2 2\"" } else { "" };
+                let outline = if s.work == Work::Build {
+                    " stroke=\"#333\" stroke-dasharray=\"2 2\""
+                } else {
+                    ""
+                };
                 let _ = write!(
                     svg,
                     "<g><title>{}: {what}, {:.1} ms wall, CPU {}</title><rect x=\"{x0:.1}\" y=\"{:.1}\" width=\"{width:.1}\" height=\"{:.1}\" fill=\"hsl({hue:.0},60%,80%)\"{outline}/><rect x=\"{x0:.1}\" y=\"{:.1}\" width=\"{cpu:.1}\" height=\"{:.1}\" fill=\"hsl({hue:.0},60%,45%)\"/></g>",
                     escape(&node.node),
                     s.wall_ns as f64 / 1e6,
-                    s.cpu_ns.map_or("unknown".into(), |c| format!("{:.1} ms", c as f64 / 1e6)),
+                    s.cpu_ns
+                        .map_or("unknown".into(), |c| format!("{:.1} ms", c as f64 / 1e6)),
                     y + 3.0,
                     row_h - 6.0,
                     y + 3.0,
@@ -284,7 +298,9 @@ impl Profile {
 }
 
 fn escape(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
 }
 
 /// Marks the timeline's section in a report, so that a report gets one however often it
@@ -393,7 +409,10 @@ mod tests {
         let html = std::fs::read_to_string(&report).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(html.matches("<svg").count(), 1, "{html}");
-        assert!(html.ends_with(&format!("{TIMELINE_END}</body></html>")), "{html}");
+        assert!(
+            html.ends_with(&format!("{TIMELINE_END}</body></html>")),
+            "{html}"
+        );
     }
 
     #[test]

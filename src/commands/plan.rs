@@ -126,9 +126,7 @@ pub(super) fn pipeline(set: &[String], record: Option<&Path>, collect: bool) -> 
         collect,
         ..RunOptions::default()
     };
-    let report = dallebot::run_maybe_recorded(&df, record, |tap| {
-        executor::run(&df, options, tap)
-    })?;
+    let report = dallebot::run_maybe_recorded(&df, record, |tap| executor::run(&df, options, tap))?;
     super::run::add_timelines(&df, &report.profile);
     Ok(report)
 }

@@ -4,15 +4,15 @@ use super::{TlsArgs, load, stop_on_ctrl_c};
 use anyhow::{Context, Result};
 use clap::ValueEnum;
 use dallebot::RecordedRunError;
+use dallebot::dataflow::Dataflow;
 use dallebot::executor::{self, Message, RunOptions, Tap};
 use dallebot::process::{self, ProcessOptions};
+use dallebot::profile::Profile;
 use dallebot_bridge::execute::Observed;
 use dallebot_bridge::motion::Event;
 use dallebot_operators::messages::ArmEvent;
 use dallebot_shm::Payload;
 use std::io::IsTerminal;
-use dallebot::dataflow::Dataflow;
-use dallebot::profile::Profile;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -127,7 +127,10 @@ pub(super) fn add_timelines(df: &Dataflow, profile: &Profile) {
         if report.is_file()
             && let Err(e) = dallebot::profile::add_timeline(&report, profile)
         {
-            eprintln!("could not add the run's timeline to {}: {e}", report.display());
+            eprintln!(
+                "could not add the run's timeline to {}: {e}",
+                report.display()
+            );
         }
     }
 }

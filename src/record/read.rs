@@ -10,8 +10,8 @@
 use super::{
     MESSAGE_ENCODING, PROFILE, RUN_METADATA, RecordError, SUMMARY_METADATA, TIMING_METADATA,
 };
-use crate::profile::Profile;
 use crate::digest::{StreamDigest, run_digest};
+use crate::profile::Profile;
 use dallebot_shm::Envelope;
 use mcap::records::{Record, op};
 use serde::Serialize;
@@ -485,7 +485,10 @@ impl Walk {
             Record::Metadata(m) if m.name == RUN_METADATA => self.run = Some(m.metadata),
             Record::Metadata(m) if m.name == SUMMARY_METADATA => self.summary = Some(m.metadata),
             Record::Metadata(m) if m.name == TIMING_METADATA => {
-                self.timing = m.metadata.get("profile").and_then(|p| serde_json::from_str(p).ok())
+                self.timing = m
+                    .metadata
+                    .get("profile")
+                    .and_then(|p| serde_json::from_str(p).ok())
             }
             Record::Channel(c) => {
                 if c.message_encoding != MESSAGE_ENCODING {

@@ -165,6 +165,11 @@ pub fn segmenter_with(
     use crate::segmenter::{Classical, Proposals};
     match backend {
         "classical" => Ok(std::sync::Arc::new(Classical(classical))),
+        // The same segmentations by the straightforward algorithms: the benchmarks' baseline.
+        "classical-reference" => Ok(std::sync::Arc::new(Classical(crate::segment::Params {
+            reference: true,
+            ..classical
+        }))),
         "onnx" if !model.is_empty() => {
             let models = open_models(models)?;
             let net = crate::instance::InstanceNet::load(&models, model, Default::default())
@@ -179,7 +184,7 @@ pub fn segmenter_with(
             Ok(std::sync::Arc::new(s))
         }
         other => Err(format!(
-            "`{other}` is not a segmenter; use `classical`, `onnx` or `fused`"
+            "`{other}` is not a segmenter; use `classical`, `onnx` or `fused` (or `classical-reference`, the classical one by its slower reference algorithms)"
         )),
     }
 }
