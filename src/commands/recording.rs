@@ -59,6 +59,8 @@ pub fn replay(args: ReplayArgs) -> Result<ExitCode> {
         recording.display(),
         report.summary_line()
     );
+    // The replay wrote the report again: it shows the recorded run's time, not its own.
+    super::run::add_timelines(&df, rec.timing.as_ref().unwrap_or(&report.profile));
     if check {
         match replay::compare(&rec, &df, &report, &registry, None) {
             None => println!(

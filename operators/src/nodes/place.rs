@@ -28,18 +28,28 @@ impl Operator for PoseNode {
         let d: Described = ctx.require("described")?;
         let s: Selected = ctx.require("selected")?;
         let goal = from_png(s.goal()).map_err(failed)?;
-        let transforms = d
-            .objects
-            .iter()
-            .zip(&s.matches)
-            .map(|(o, m)| {
-                m.map(|j| {
-                    let twin = &s.goal_objects[j].mask;
-                    let judge = self.judge.as_deref();
-                    pose::estimate_judged(&rgb, &o.mask, &goal, twin, &self.params, judge)
+        // Each object's pose on a thread of its own; they are put together in object order.
+        let (rgb, goal, judge) = (&rgb, &goal, self.judge.as_deref());
+        let transforms = std::thread::scope(|scope| {
+            let running: Vec<_> = d
+                .objects
+                .iter()
+                .zip(&s.matches)
+                .map(|(o, m)| {
+                    let twin = m.map(|j| &s.goal_objects[j].mask);
+                    let params = &self.params;
+                    scope.spawn(move || {
+                        twin.map(|twin| {
+                            pose::estimate_judged(rgb, &o.mask, goal, twin, params, judge)
+                        })
+                    })
                 })
-            })
-            .collect();
+                .collect();
+            running
+                .into_iter()
+                .map(|r| r.join().expect("a pose estimate panicked"))
+                .collect()
+        });
         ctx.send("transforms", &Transforms { transforms })
     }
 }
