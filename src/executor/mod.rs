@@ -450,7 +450,7 @@ fn join_nodes(
 }
 
 /// Runs node `index` of `df` on this thread, reading `inputs` and writing to `sinks`: the
-/// body of a node process. Returns its lossy inputs' drops and its spans on `clock`.
+/// body of a node process. Returns its lossy inputs' drops and its spans.
 pub(crate) fn run_node(
     df: &Dataflow,
     index: usize,
@@ -459,7 +459,6 @@ pub(crate) fn run_node(
     pace: Option<Instant>,
     stop: &AtomicBool,
     (pulse, confirmed): (Pulse, bool),
-    clock: Clock,
 ) -> Result<Ended, RunError> {
     let node = &df.nodes[index];
     let outputs = Outputs::new(node, vec![0; node.spec.outputs.len()], sinks, false, None);
@@ -470,7 +469,7 @@ pub(crate) fn run_node(
         Chaos::new(None, index),
         Arc::default(),
         (pulse, confirmed),
-        clock,
+        Clock::now(),
     );
     let done = match node.source {
         Some(source) => worker.source(source, pace, stop),

@@ -10,7 +10,6 @@ use super::{Launch, POLL, READY_TIMEOUT, setup_err};
 use crate::dataflow::{Dataflow, Input, StreamRef};
 use crate::descriptor::QueueMode;
 use crate::executor::{self, Ended, Event, RunError, Sink};
-use crate::profile::Clock;
 use crossbeam_channel::Receiver;
 use dallebot_node::Pulse;
 use dallebot_shm::ipc::Domain;
@@ -112,7 +111,6 @@ pub fn node_main(df: &Dataflow, launch: &Launch, node_id: &str) -> Result<Ended,
         (!launch.fast).then_some(started),
         &stop,
         (pulse, launch.confirmed),
-        Clock::now(),
     );
     // Closing the session can lose what it has not sent yet (QUIC drops it): wait until
     // every remote subscriber has seen each stream's end, as it says by withdrawing its
