@@ -20,6 +20,42 @@ pub enum Work {
     Build,
     /// Reaction `index` at logical time `time`.
     React { time: Time, index: u32 },
+    /// The reactions beyond the first [`MAX_SPANS`] of a node, added up: a long run's
+    /// timing stays bounded. The span starts where the first of them did.
+    Rest { reactions: u32, longest_ns: u64 },
+}
+
+/// Spans kept one by one per node; the rest are added up in one [`Work::Rest`].
+pub const MAX_SPANS: usize = 1000;
+
+/// Adds `span` to a node's `spans`: one by one up to [`MAX_SPANS`], then into their rest.
+pub fn keep(spans: &mut Vec<Span>, span: Span) {
+    if spans.len() < MAX_SPANS {
+        spans.push(span);
+        return;
+    }
+    if spans.len() == MAX_SPANS {
+        spans.push(Span {
+            work: Work::Rest {
+                reactions: 0,
+                longest_ns: 0,
+            },
+            wall_ns: 0,
+            cpu_ns: Some(0),
+            ..span.clone()
+        });
+    }
+    let rest = spans.last_mut().expect("the rest");
+    if let Work::Rest {
+        reactions,
+        longest_ns,
+    } = &mut rest.work
+    {
+        *reactions += 1;
+        *longest_ns = (*longest_ns).max(span.wall_ns);
+    }
+    rest.wall_ns += span.wall_ns;
+    rest.cpu_ns = rest.cpu_ns.zip(span.cpu_ns).map(|(a, b)| a + b);
 }
 
 /// One piece of a node's work.
@@ -146,7 +182,7 @@ impl Profile {
         let mut by_node: BTreeMap<&str, NodeTotals> = BTreeMap::new();
         let mut first_reaction: BTreeMap<&str, u64> = BTreeMap::new();
         for s in &self.spans {
-            if let Work::React { .. } = s.work {
+            if let Work::React { .. } | Work::Rest { .. } = s.work {
                 first_reaction.entry(&s.node).or_insert(s.start_ns);
             }
             let t = by_node.entry(&s.node).or_insert_with(|| NodeTotals {
@@ -163,6 +199,14 @@ impl Profile {
                     t.reactions += 1;
                     t.react_ns += s.wall_ns;
                     t.longest_ns = t.longest_ns.max(s.wall_ns);
+                }
+                Work::Rest {
+                    reactions,
+                    longest_ns,
+                } => {
+                    t.reactions += reactions;
+                    t.react_ns += s.wall_ns;
+                    t.longest_ns = t.longest_ns.max(longest_ns);
                 }
             }
             t.cpu_ns = t.cpu_ns.zip(s.cpu_ns).map(|(a, b)| a + b);
@@ -263,7 +307,9 @@ impl Profile {
                 y + row_h * 0.68,
                 escape(&node.node)
             );
-            for s in self.spans.iter().filter(|s| s.node == node.node) {
+            // The added-up rest of a long run has no place on a time axis.
+            let drawn = |s: &&Span| s.node == node.node && !matches!(s.work, Work::Rest { .. });
+            for s in self.spans.iter().filter(drawn) {
                 let (x0, x1) = (x(s.start_ns), x(s.start_ns + s.wall_ns));
                 let width = (x1 - x0).max(1.0);
                 let cpu = s.cpu_ns.map_or(width, |c| {
@@ -272,6 +318,7 @@ impl Profile {
                 let what = match s.work {
                     Work::Build => "build".to_owned(),
                     Work::React { time, index } => format!("reaction {index} at t={time}"),
+                    Work::Rest { .. } => unreachable!("not drawn"),
                 };
                 let outline = if s.work == Work::Build {
                     " stroke=\"#333\" stroke-dasharray=\"2 2\""
@@ -413,6 +460,27 @@ mod tests {
             html.ends_with(&format!("{TIMELINE_END}</body></html>")),
             "{html}"
         );
+    }
+
+    #[test]
+    fn a_long_runs_spans_are_bounded_and_still_add_up() {
+        let mut spans = Vec::new();
+        for k in 0..MAX_SPANS as u64 + 500 {
+            keep(
+                &mut spans,
+                span("tick", react(k as u32), k, 1 + k % 3, Some(1)),
+            );
+        }
+        assert_eq!(spans.len(), MAX_SPANS + 1);
+        let p = Profile::new(Instant::now(), Duration::from_secs(2), spans);
+        let t = &p.totals()[0];
+        assert_eq!(t.reactions, MAX_SPANS as u32 + 500);
+        let wall: u64 = (0..MAX_SPANS as u64 + 500)
+            .map(|k| (1 + k % 3) * 1_000_000)
+            .sum();
+        assert_eq!((t.react_ns, t.longest_ns), (wall, 3_000_000));
+        assert_eq!(t.cpu_ns, Some((MAX_SPANS as u64 + 500) * 1_000_000));
+        assert_eq!(p.timeline_svg().matches("<g>").count(), MAX_SPANS);
     }
 
     #[test]

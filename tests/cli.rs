@@ -102,7 +102,12 @@ fn a_truncated_recording_is_read_up_to_its_last_complete_chunk() {
     .unwrap();
     let bytes = std::fs::read(&full).unwrap();
     let cut = dir.path().join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    // Halfway through the messages: the run's timing follows them.
+    let timing = bytes
+        .windows(15)
+        .position(|w| w == b"dallebot.timing")
+        .expect("the run's timing");
+    std::fs::write(&cut, &bytes[..timing / 2]).unwrap();
 
     let j = inspect_json(&cut);
     assert_eq!(j["truncated"], true);

@@ -127,7 +127,7 @@ impl Worker {
         let (built, span) = self.clock.time(&self.node.id, Work::Build, || {
             (self.node.spec.build)(&self.node.params)
         });
-        self.spans.push(span);
+        crate::profile::keep(&mut self.spans, span);
         built.map_err(|error| RunError::Build {
             node: self.node.id.clone(),
             operator: self.node.spec.name.to_owned(),
@@ -174,7 +174,7 @@ impl Worker {
                 confirmed: self.confirmed,
             }))
         });
-        self.spans.push(span);
+        crate::profile::keep(&mut self.spans, span);
         // A delivery that failed is the cause of whatever the operator made of it.
         if let Some(e) = streamed.1 {
             return Err(e);
