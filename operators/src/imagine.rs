@@ -728,7 +728,9 @@ fn keep_on_table(
 impl Procedural {
     /// `req.count` candidates.
     pub fn draw_batch(&self, req: &Drawing, rng: &mut dyn rand::RngCore) -> Vec<Candidate> {
-        (0..req.count)
+        // The randomness is drawn candidate by candidate; the pixels are painted after, each
+        // candidate on a thread of its own, over the initial image erased once for all.
+        let planned: Vec<(String, Option<String>, Vec<Spot>, Vec<Instance>)> = (0..req.count)
             .map(|_| {
                 // The instances to draw, first: the arrangement makes room for their sizes.
                 let pool: Vec<Instance> = req
@@ -781,38 +783,53 @@ impl Procedural {
                         }
                     }
                 }
-                let image = paint(req, &spots, pool, rng);
-                Candidate {
-                    arrangement,
-                    injected_failure: injected,
-                    drawn: spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
-                    image,
-                }
+                let instances = instances_for(&spots, pool, rng);
+                (arrangement, injected, spots, instances)
             })
-            .collect()
+            .collect();
+        let mut erased = req.initial.clone();
+        erase_movable(req, &mut erased);
+        let erased = &erased;
+        std::thread::scope(|scope| {
+            let painting: Vec<_> = planned
+                .into_iter()
+                .map(|(arrangement, injected, spots, instances)| {
+                    scope.spawn(move || {
+                        let mut image = erased.clone();
+                        for (s, inst) in spots.iter().zip(&instances) {
+                            draw(req, inst, s, &mut image);
+                        }
+                        Candidate {
+                            arrangement,
+                            injected_failure: injected,
+                            drawn: spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
+                            image,
+                        }
+                    })
+                })
+                .collect();
+            painting
+                .into_iter()
+                .map(|p| p.join().expect("painting a candidate panicked"))
+                .collect()
+        })
     }
 }
 
-/// Paints the candidate: the initial image with the movable objects (grown by a margin, for
-/// their shadows) replaced by bare table copied from a clean patch nearby, then the new
-/// instances drawn into editable pixels. Kept pixels never change.
-fn paint(
-    req: &Drawing,
+/// The instance to draw at each spot: the one the arrangement was made for, or a new one
+/// for a deliberate extra.
+fn instances_for(
     spots: &[Spot],
     mut pool: Vec<Instance>,
     rng: &mut dyn rand::RngCore,
-) -> RgbImage {
-    let mut img = req.initial.clone();
-    erase_movable(req, &mut img);
-    for s in spots {
-        // The instance the arrangement was made for; a deliberate extra one is new.
-        let inst = match pool.iter().position(|i| i.class == s.class) {
+) -> Vec<Instance> {
+    spots
+        .iter()
+        .map(|s| match pool.iter().position(|i| i.class == s.class) {
             Some(k) => pool.remove(k),
             None => Instance::random(s.class, Style::Generated, rng),
-        };
-        draw(req, &inst, s, &mut img);
-    }
-    img
+        })
+        .collect()
 }
 
 /// Paints bare table over the movable objects of the initial image, grown by a margin for

@@ -16,9 +16,17 @@ fn smooth(t: f64) -> f64 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// `x.floor()` for |x| < 2^63, inline: without SSE4.1 the standard one is a call into libm,
+/// and the renderer floors twice per noise sample. (It gives +0 for -0; where it is used,
+/// `x - floor(x)` is a zero either way.)
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// Smooth value noise in [0, 1) at `(x, y)` in lattice units.
 pub fn value(seed: u64, x: f64, y: f64) -> f64 {
-    let (fx, fy) = (x.floor(), y.floor());
+    let (fx, fy) = (floor(x), floor(y));
     let (i, j) = (fx as i64, fy as i64);
     let (tx, ty) = (smooth(x - fx), smooth(y - fy));
     let a = lattice(seed, i, j);
@@ -60,6 +68,24 @@ mod tests {
             differs |= v != fractal(6, x, y);
         }
         assert!(differs);
+    }
+
+    #[test]
+    fn the_inline_floor_is_the_standard_one() {
+        for x in [
+            -3.5,
+            -3.0,
+            -0.5,
+            -1e-300,
+            0.0,
+            0.25,
+            1.0,
+            2.999_999,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+        ] {
+            assert_eq!(floor(x), x.floor(), "{x}");
+        }
     }
 
     #[test]

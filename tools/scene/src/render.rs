@@ -91,11 +91,18 @@ const FLOOR: f64 = -0.72;
 /// Subsamples per pixel side for the colour (anti-aliased edges, like a real lens).
 const SUB: u32 = 2;
 
-fn table_colour(t: &Table, x: f64, y: f64) -> Rgb {
+/// `t`'s grain direction, computed once per rendering rather than per sample.
+fn grain(t: &Table) -> (f64, f64) {
+    match t.finish {
+        Finish::Wood { angle, .. } => angle.sin_cos(),
+        _ => (0.0, 1.0),
+    }
+}
+
+fn table_colour(t: &Table, (s, c): (f64, f64), x: f64, y: f64) -> Rgb {
     let n = noise::fractal(t.texture, x * 40.0, y * 40.0);
     let k = match t.finish {
-        Finish::Wood { angle, spacing } => {
-            let (s, c) = angle.sin_cos();
+        Finish::Wood { spacing, .. } => {
             let across = -s * x + c * y;
             let along = c * x + s * y;
             // Rings, bent by low-frequency noise, and fine streaks along the grain.
@@ -178,10 +185,9 @@ fn hit(
 /// A soft shadow map in [0, 1]: each object's footprint, shifted away from the light and
 /// blurred in proportion to its height.
 fn shadows(scene: &Scene, labels_full: &[Vec<bool>], w: u32, h: u32) -> Vec<f32> {
-    let mut out = vec![0f32; (w * h) as usize];
     let px_per_m = 1.0 / scene.camera.metres_per_pixel();
-    for (k, o) in scene.objects.iter().enumerate() {
-        let height = o.instance.height();
+    let shadow_of = |k: usize| {
+        let height = scene.objects[k].instance.height();
         let shift = (height * px_per_m * 0.08).round() as i64 + 1;
         let radius = (height * px_per_m * 0.06).round() as usize + 2;
         let mut m: Vec<f32> = vec![0.0; (w * h) as usize];
@@ -193,7 +199,21 @@ fn shadows(scene: &Scene, labels_full: &[Vec<bool>], w: u32, h: u32) -> Vec<f32>
                 }
             }
         }
-        let m = box_blur(&box_blur(&m, w, h, radius), w, h, radius);
+        box_blur(&box_blur(&m, w, h, radius), w, h, radius)
+    };
+    // Each object's shadow on a thread of its own; the darkest of them, in any order.
+    let maps: Vec<Vec<f32>> = std::thread::scope(|s| {
+        let shadow_of = &shadow_of;
+        let running: Vec<_> = (0..scene.objects.len())
+            .map(|k| s.spawn(move || shadow_of(k)))
+            .collect();
+        running
+            .into_iter()
+            .map(|r| r.join().expect("a shadow panicked"))
+            .collect()
+    });
+    let mut out = vec![0f32; (w * h) as usize];
+    for m in maps {
         for (a, b) in out.iter_mut().zip(m) {
             *a = a.max(b);
         }
@@ -276,10 +296,11 @@ pub fn render(scene: &Scene) -> Rendered {
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
     let boxes = boxes(scene);
     let n = scene.objects.len();
+    let (s, c) = scene.table.light_angle.sin_cos();
     let centre_light = |x: f64, y: f64| -> f32 {
-        let (s, c) = scene.table.light_angle.sin_cos();
         (1.0 + scene.table.light_gradient * (c * x + s * y) / 0.27) as f32
     };
+    let grain = grain(&scene.table);
     // Rows are independent: they are drawn on every core and put together in order.
     let rows = crate::par::rows(h, |v| {
         let mut row = Row::new(w as usize, n);
@@ -288,16 +309,22 @@ pub fn render(scene: &Scene) -> Rendered {
             let p = cam
                 .on_plane(uc, vc, 0.0)
                 .expect("a top-down camera sees the table plane");
+            // The topmost object here is the last whose footprint has the pixel's centre
+            // (what `hit` finds, without drawing the point again).
+            let mut top = None;
             for k in 0..n {
                 let b = boxes[k];
                 if (u as i64) >= b.0 && (u as i64) < b.2 && (v as i64) >= b.1 && (v as i64) < b.3 {
                     let (lx, ly) = scene.objects[k].pose.inverse_apply(p.x, p.y);
-                    row.footprint[k][u as usize] =
-                        scene.objects[k].instance.surface(lx, ly).is_some();
+                    let surface = scene.objects[k].instance.surface(lx, ly);
+                    row.footprint[k][u as usize] = surface.is_some();
+                    if let Some(s) = surface {
+                        top = Some((k, s));
+                    }
                 }
             }
             let table_here = on_table(scene, uc, vc);
-            let top = hit(scene, &boxes, uc, vc, p.x, p.y).filter(|_| table_here);
+            let top = top.filter(|_| table_here);
             let z = if let Some((k, s)) = top {
                 row.labels[u as usize] = k as u16 + 1;
                 s.height
@@ -308,7 +335,7 @@ pub fn render(scene: &Scene) -> Rendered {
             };
             let q = cam.on_plane(uc, vc, z).unwrap_or(p);
             row.depth[u as usize] = (cam.depth_of(q) * 1000.0).round() as u16;
-            let (acc, on_object) = supersample(scene, &boxes, u, v, p);
+            let (acc, on_object) = supersample(scene, &boxes, grain, u, v, p);
             let norm = 1.0 / (SUB * SUB) as f32;
             let light = centre_light(p.x, p.y);
             row.colour[u as usize] = [
@@ -351,6 +378,7 @@ pub fn render(scene: &Scene) -> Rendered {
 fn supersample(
     scene: &Scene,
     boxes: &[(i64, i64, i64, i64)],
+    grain: (f64, f64),
     u: u32,
     v: u32,
     p: Point3<f64>,
@@ -369,7 +397,7 @@ fn supersample(
                 on_object += 1.0;
                 s.albedo
             } else {
-                table_colour(&scene.table, sp.x, sp.y)
+                table_colour(&scene.table, grain, sp.x, sp.y)
             };
             for j in 0..3 {
                 acc[j] += c[j];
@@ -385,8 +413,8 @@ fn shade(scene: &Scene, colour: &[[f32; 3]], object_weight: &[f32], shadow: &[f3
         scene.camera.intrinsics.width,
         scene.camera.intrinsics.height,
     );
-    let mut rgb = RgbImage::new(w, h);
-    for v in 0..h {
+    let rows = crate::par::rows(h, |v| {
+        let mut row = Vec::with_capacity(3 * w as usize);
         for u in 0..w {
             let i = (v * w + u) as usize;
             // Shadows fall on the table, not on the objects casting them.
@@ -398,18 +426,15 @@ fn shade(scene: &Scene, colour: &[[f32; 3]], object_weight: &[f32], shadow: &[f3
                 * 3.0
                 / 255.0;
             let c = colour[i];
-            rgb.put_pixel(
-                u,
-                v,
-                image::Rgb([
-                    to_u8(c[0] * dark + grain),
-                    to_u8(c[1] * dark + grain),
-                    to_u8(c[2] * dark + grain),
-                ]),
-            );
+            row.extend([
+                to_u8(c[0] * dark + grain),
+                to_u8(c[1] * dark + grain),
+                to_u8(c[2] * dark + grain),
+            ]);
         }
-    }
-    rgb
+        row
+    });
+    RgbImage::from_raw(w, h, rows.concat()).expect("three bytes a pixel")
 }
 
 /// Each object's ground truth: its pose, where its origin is in the image, and its visible
