@@ -161,8 +161,8 @@ pub fn executed_layout(p: &Parts) -> Layout {
 }
 
 /// The execution section: outcome, trajectory plots against the limits, the arrangement
-/// the arm left beside the planned one.
-fn execution_html(p: &Parts, planned: &RgbImage) -> String {
+/// the arm left (returned as PNG, for `arranged.png`) beside the planned one (`planned`, PNG).
+fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
     let e = &p.executed;
     let o = &e.outcome;
     let (w, h) = p.initial.dimensions();
@@ -184,11 +184,11 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
     }
     s.push_str("</p>");
     s.push_str(&dallebot_bridge::plots::svg(&e.series, e.limit_fraction));
-    let arranged = render_arrangement(&p.initial, &p.described, &executed_layout(p));
+    let arranged = png(&render_arrangement(&p.initial, &p.described, &executed_layout(p)));
     s.push_str("<div>");
-    s.push_str(&figure(&png(planned), w, h, &[], "planned arrangement"));
+    s.push_str(&figure(planned, w, h, &[], "planned arrangement"));
     s.push_str(&figure(
-        &png(&arranged),
+        &arranged,
         w,
         h,
         &[],
@@ -218,11 +218,12 @@ fn execution_html(p: &Parts, planned: &RgbImage) -> String {
         }
     }
     s.push_str("</table>");
-    s
+    (s, arranged)
 }
 
 /// The report's HTML.
-pub fn html(p: &Parts) -> String {
+/// The report's HTML, and the arrangement the arm left as PNG.
+fn document(p: &Parts) -> (String, Vec<u8>) {
     let mut s = String::from(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>dallebot run</title><style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}figure{display:inline-block;margin:.4em;vertical-align:top}figcaption{max-width:420px;font-size:90%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}.fail{color:#a00}.pass{color:#070}</style></head><body><h1>dallebot run</h1>",
     );
@@ -241,10 +242,11 @@ pub fn html(p: &Parts) -> String {
     prompt_html(p, &mut s);
     candidates_html(p, &mut s);
     goal_html(p, &mut s);
-    let arranged = arrangement_html(p, &mut s);
-    s.push_str(&execution_html(p, &arranged));
+    let planned = arrangement_html(p, &mut s);
+    let (execution, arranged) = execution_html(p, &planned);
+    s.push_str(&execution);
     s.push_str("</body></html>\n");
-    s
+    (s, arranged)
 }
 
 /// The auto-regressive run's goal images, one per step, beside the view each started from;
@@ -417,8 +419,8 @@ fn goal_html(p: &Parts, s: &mut String) {
     s.push_str("</table>");
 }
 
-/// The planned arrangement rendered, and the steps; returns the rendering.
-fn arrangement_html(p: &Parts, s: &mut String) -> RgbImage {
+/// The planned arrangement rendered, and the steps; returns the rendering as PNG.
+fn arrangement_html(p: &Parts, s: &mut String) -> Vec<u8> {
     let (w, h) = p.initial.dimensions();
     let d = &p.described;
     let _ = write!(
@@ -426,7 +428,7 @@ fn arrangement_html(p: &Parts, s: &mut String) -> RgbImage {
         "<h2>Planned arrangement ({})</h2>",
         escape(&p.layout.mode)
     );
-    let arranged = render_arrangement(&p.initial, d, &p.layout);
+    let arranged = png(&render_arrangement(&p.initial, d, &p.layout));
     let final_marks: Vec<(f64, f64, String)> = p
         .layout
         .goal
@@ -435,7 +437,7 @@ fn arrangement_html(p: &Parts, s: &mut String) -> RgbImage {
         .map(|(k, g)| (g.x, g.y, k.to_string()))
         .collect();
     s.push_str(&figure(
-        &png(&arranged),
+        &arranged,
         w,
         h,
         &final_marks,
@@ -547,16 +549,16 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     let plan_path = dir.join(name);
     std::fs::write(&plan_path, plan)
         .map_err(|e| format!("cannot write `{}`: {e}", plan_path.display()))?;
+    let (html, arranged) = document(p);
     let path = dir.join("report.html");
-    std::fs::write(&path, html(p))
+    std::fs::write(&path, html)
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("goal.png");
     std::fs::write(&path, p.selected.goal())
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     // The arrangement the arm left, as a picture of its own (the rating study shows it).
     let path = dir.join("arranged.png");
-    let arranged = render_arrangement(&p.initial, &p.described, &executed_layout(p));
-    std::fs::write(&path, png(&arranged))
+    std::fs::write(&path, arranged)
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("summary.txt");
     std::fs::write(&path, summary(p))
