@@ -135,6 +135,31 @@ fn thread_cpu_ns() -> Option<u64> {
     None
 }
 
+/// Whether `spans` can be the timing of `nodes`: only their names, and per node no more
+/// than [`keep`] keeps (a build, [`MAX_SPANS`] reactions and their rest). A machine's
+/// timing is checked so before the coordinator keeps it.
+pub fn check_spans(spans: &[Span], nodes: &[&str]) -> Result<(), String> {
+    let mut per_node: BTreeMap<&str, usize> = BTreeMap::new();
+    for s in spans {
+        if !nodes.contains(&s.node.as_str()) {
+            return Err(format!(
+                "it times node `{}`, which does not run there",
+                s.node
+            ));
+        }
+        let n = per_node.entry(&s.node).or_default();
+        *n += 1;
+        if *n > MAX_SPANS + 2 {
+            return Err(format!(
+                "it has more than {} spans of node `{}`",
+                MAX_SPANS + 2,
+                s.node
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A run's spans and when, on the coordinator's clock, the run started.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Profile {
@@ -481,6 +506,27 @@ mod tests {
         assert_eq!((t.react_ns, t.longest_ns), (wall, 3_000_000));
         assert_eq!(t.cpu_ns, Some((MAX_SPANS as u64 + 500) * 1_000_000));
         assert_eq!(p.timeline_svg().matches("<g>").count(), MAX_SPANS);
+    }
+
+    #[test]
+    fn a_machines_timing_names_only_its_nodes_and_is_bounded() {
+        let spans = vec![
+            span("camera", Work::Build, 0, 1, None),
+            span("camera", react(0), 1, 1, None),
+        ];
+        assert_eq!(check_spans(&spans, &["camera", "arm"]), Ok(()));
+        assert_eq!(
+            check_spans(&spans, &["arm"]),
+            Err("it times node `camera`, which does not run there".into())
+        );
+        let flood: Vec<Span> = (0..MAX_SPANS as u64 + 3)
+            .map(|k| span("arm", react(k as u32), k, 1, None))
+            .collect();
+        assert!(
+            check_spans(&flood, &["arm"])
+                .unwrap_err()
+                .contains("more than 1002 spans")
+        );
     }
 
     #[test]

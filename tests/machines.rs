@@ -66,7 +66,18 @@ fn assert_run_gives_the_in_process_digest(file: &std::path::Path, text: &str) {
     let rec = file.with_extension("mcap");
     let o = dallebot(&["run", path_str(file), "--fast", "--record", path_str(&rec)]);
     assert!(o.status.success(), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("is left out"), "{}", stderr(&o));
     assert_eq!(recorded_digest(path_str(&rec)), in_process_digest(text));
+    // Every machine's nodes were timed, and their timing reached the recording.
+    let df = Dataflow::from_text("three.yaml", text, &dallebot::registry(), &[]).unwrap();
+    let timing = dallebot::record::Recording::open(&rec)
+        .unwrap()
+        .timing
+        .unwrap();
+    let timed: Vec<String> = timing.totals().into_iter().map(|t| t.node).collect();
+    for node in &df.nodes {
+        assert!(timed.contains(&node.id), "`{}` untimed: {timed:?}", node.id);
+    }
 }
 
 fn in_process_digest(text: &str) -> String {

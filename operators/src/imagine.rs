@@ -730,7 +730,7 @@ impl Procedural {
     pub fn draw_batch(&self, req: &Drawing, rng: &mut dyn rand::RngCore) -> Vec<Candidate> {
         // The randomness is drawn candidate by candidate; the pixels are painted after, each
         // candidate on a thread of its own, over the initial image erased once for all.
-        let planned: Vec<(String, Option<String>, Vec<Spot>, Vec<Instance>)> = (0..req.count)
+        let planned: Vec<Planned> = (0..req.count)
             .map(|_| {
                 // The instances to draw, first: the arrangement makes room for their sizes.
                 let pool: Vec<Instance> = req
@@ -784,7 +784,12 @@ impl Procedural {
                     }
                 }
                 let instances = instances_for(&spots, pool, rng);
-                (arrangement, injected, spots, instances)
+                Planned {
+                    arrangement,
+                    injected,
+                    spots,
+                    instances,
+                }
             })
             .collect();
         let mut erased = req.initial.clone();
@@ -793,16 +798,16 @@ impl Procedural {
         std::thread::scope(|scope| {
             let painting: Vec<_> = planned
                 .into_iter()
-                .map(|(arrangement, injected, spots, instances)| {
+                .map(|p| {
                     scope.spawn(move || {
                         let mut image = erased.clone();
-                        for (s, inst) in spots.iter().zip(&instances) {
+                        for (s, inst) in p.spots.iter().zip(&p.instances) {
                             draw(req, inst, s, &mut image);
                         }
                         Candidate {
-                            arrangement,
-                            injected_failure: injected,
-                            drawn: spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
+                            arrangement: p.arrangement,
+                            injected_failure: p.injected,
+                            drawn: p.spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
                             image,
                         }
                     })
@@ -814,6 +819,14 @@ impl Procedural {
                 .collect()
         })
     }
+}
+
+/// A candidate drawn but not yet painted.
+struct Planned {
+    arrangement: String,
+    injected: Option<String>,
+    spots: Vec<Spot>,
+    instances: Vec<Instance>,
 }
 
 /// The instance to draw at each spot: the one the arrangement was made for, or a new one

@@ -78,7 +78,8 @@ pub fn label_reference(bits: &[bool], w: u32, h: u32, conn: Connectivity) -> Vec
     imageproc::region_labelling::connected_components(&gray, conn, Luma([0u8])).into_raw()
 }
 
-fn find(parent: &mut [usize], mut i: usize) -> usize {
+/// The root of `i` in the union-find `parent`, halving the path on the way.
+pub(crate) fn find(parent: &mut [usize], mut i: usize) -> usize {
     while parent[i] != i {
         parent[i] = parent[parent[i]];
         i = parent[i];

@@ -184,7 +184,11 @@ fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
     }
     s.push_str("</p>");
     s.push_str(&dallebot_bridge::plots::svg(&e.series, e.limit_fraction));
-    let arranged = png(&render_arrangement(&p.initial, &p.described, &executed_layout(p)));
+    let arranged = png(&render_arrangement(
+        &p.initial,
+        &p.described,
+        &executed_layout(p),
+    ));
     s.push_str("<div>");
     s.push_str(&figure(planned, w, h, &[], "planned arrangement"));
     s.push_str(&figure(
@@ -551,8 +555,7 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
         .map_err(|e| format!("cannot write `{}`: {e}", plan_path.display()))?;
     let (html, arranged) = document(p);
     let path = dir.join("report.html");
-    std::fs::write(&path, html)
-        .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
+    std::fs::write(&path, html).map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("goal.png");
     std::fs::write(&path, p.selected.goal())
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;

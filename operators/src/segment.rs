@@ -12,7 +12,7 @@
 //! 4. Connected components; a component whose distance transform has two or more prominent
 //!    peaks (two touching apples) is split by growing those peaks back inside it.
 
-use crate::labels::{Connectivity, label, label_reference};
+use crate::labels::{Connectivity, find, label, label_reference};
 use dallebot_types::Mask;
 use image::{GrayImage, Luma, RgbImage};
 use nalgebra::{SMatrix, SVector};
@@ -588,7 +588,7 @@ fn split(mask: &Mask, p: &Params) -> Vec<Mask> {
                 }
                 let j = (b * w as i64 + a) as usize;
                 if parent[j] != usize::MAX {
-                    let (ri, rj) = (find_root(&mut parent, i), find_root(&mut parent, j));
+                    let (ri, rj) = (find(&mut parent, i), find(&mut parent, j));
                     if ri != rj {
                         let (high, low) = if dist[rj] >= dist[ri] {
                             (rj, ri)
@@ -611,14 +611,6 @@ fn split(mask: &Mask, p: &Params) -> Vec<Mask> {
         level -= 1.0;
     }
     vec![mask.clone()]
-}
-
-fn find_root(parent: &mut [usize], mut i: usize) -> usize {
-    while parent[i] != i {
-        parent[i] = parent[parent[i]];
-        i = parent[i];
-    }
-    i
 }
 
 /// [`split`] labelling the regions at every level of the sweep.

@@ -331,7 +331,19 @@ impl<'a> Machines<'a> {
                 _ => {}
             }
             match self.watch("during the run")? {
-                Some((m, FromDaemon::Finished(e))) => {
+                Some((m, FromDaemon::Finished(mut e))) => {
+                    let nodes: Vec<&str> = self
+                        .df
+                        .nodes
+                        .iter()
+                        .filter(|n| n.machine.as_deref().unwrap_or(self.here) == m)
+                        .map(|n| n.id.as_str())
+                        .collect();
+                    // Timing is no content: a machine's that cannot be right is left out.
+                    if let Err(why) = crate::profile::check_spans(&e.spans, &nodes) {
+                        eprintln!("the timing machine `{m}` sent is left out: {why}");
+                        e.spans.clear();
+                    }
                     ended.extend(e);
                     finished.insert(m);
                 }
