@@ -139,7 +139,8 @@ fn thread_cpu_ns() -> Option<u64> {
 /// than [`keep`] keeps (a build, [`MAX_SPANS`] reactions and their rest). A machine's
 /// timing is checked so before the coordinator keeps it.
 pub fn check_spans(spans: &[Span], nodes: &[&str]) -> Result<(), String> {
-    let mut per_node: BTreeMap<&str, usize> = BTreeMap::new();
+    // Builds, reactions and rests per node.
+    let mut per_node: BTreeMap<&str, [usize; 3]> = BTreeMap::new();
     for s in spans {
         if !nodes.contains(&s.node.as_str()) {
             return Err(format!(
@@ -147,12 +148,16 @@ pub fn check_spans(spans: &[Span], nodes: &[&str]) -> Result<(), String> {
                 s.node
             ));
         }
-        let n = per_node.entry(&s.node).or_default();
+        let (k, most, what) = match s.work {
+            Work::Build => (0, 1, "build"),
+            Work::React { .. } => (1, MAX_SPANS, "reactions"),
+            Work::Rest { .. } => (2, 1, "rest"),
+        };
+        let n = &mut per_node.entry(&s.node).or_default()[k];
         *n += 1;
-        if *n > MAX_SPANS + 2 {
+        if *n > most {
             return Err(format!(
-                "it has more than {} spans of node `{}`",
-                MAX_SPANS + 2,
+                "it has more than {most} {what} of node `{}`",
                 s.node
             ));
         }
@@ -183,7 +188,7 @@ pub struct NodeTotals {
 
 impl NodeTotals {
     pub fn total_ns(&self) -> u64 {
-        self.build_ns + self.react_ns
+        self.build_ns.saturating_add(self.react_ns)
     }
 }
 
@@ -218,23 +223,24 @@ impl Profile {
                 longest_ns: 0,
                 cpu_ns: Some(0),
             });
+            // Saturating: a recording's timing is read from a file that may hold anything.
             match s.work {
-                Work::Build => t.build_ns += s.wall_ns,
+                Work::Build => t.build_ns = t.build_ns.saturating_add(s.wall_ns),
                 Work::React { .. } => {
-                    t.reactions += 1;
-                    t.react_ns += s.wall_ns;
+                    t.reactions = t.reactions.saturating_add(1);
+                    t.react_ns = t.react_ns.saturating_add(s.wall_ns);
                     t.longest_ns = t.longest_ns.max(s.wall_ns);
                 }
                 Work::Rest {
                     reactions,
                     longest_ns,
                 } => {
-                    t.reactions += reactions;
-                    t.react_ns += s.wall_ns;
+                    t.reactions = t.reactions.saturating_add(reactions);
+                    t.react_ns = t.react_ns.saturating_add(s.wall_ns);
                     t.longest_ns = t.longest_ns.max(longest_ns);
                 }
             }
-            t.cpu_ns = t.cpu_ns.zip(s.cpu_ns).map(|(a, b)| a + b);
+            t.cpu_ns = t.cpu_ns.zip(s.cpu_ns).map(|(a, b)| a.saturating_add(b));
         }
         let mut totals: Vec<NodeTotals> = by_node.into_values().collect();
         totals.sort_by_key(|t| {
@@ -262,9 +268,9 @@ impl Profile {
             "{:width$}  {:>9}  {:>9}  {:>9}  {:>10}  {:>9}  {:>6}\n",
             "node", "build ms", "reactions", "react ms", "longest ms", "CPU ms", "share"
         );
-        let mut sum = 0;
+        let mut sum: u64 = 0;
         for t in &totals {
-            sum += t.total_ns();
+            sum = sum.saturating_add(t.total_ns());
             out.push_str(&format!(
                 "{:width$}  {:>9}  {:>9}  {:>9}  {:>10}  {:>9}  {:>5.1}%\n",
                 t.node,
@@ -287,7 +293,9 @@ impl Profile {
 
     /// The sum of every node's build and reaction time.
     pub fn busy_ns(&self) -> u64 {
-        self.spans.iter().map(|s| s.wall_ns).sum()
+        self.spans
+            .iter()
+            .fold(0, |sum, s| sum.saturating_add(s.wall_ns))
     }
 
     /// The run as a timeline: a row per node, a bar per span, coloured by node. The solid
@@ -304,23 +312,24 @@ impl Profile {
             "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">",
             label_w + plot_w + 10.0
         );
-        // Ticks at a round step, about eight over the run.
+        // Ticks at a round step, about eight over the run (and never more than about eight:
+        // a recording's timing may claim any length).
         let step_ms = [
             1u64, 2, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10_000, 60_000,
         ]
         .into_iter()
         .find(|s| wall / 1e6 / *s as f64 <= 8.0)
-        .unwrap_or(60_000);
+        .unwrap_or((wall / 1e6 / 8.0).ceil() as u64);
         let axis_y = row_h * totals.len() as f64 + 4.0;
-        let mut t = 0;
-        while (t * 1_000_000) as f64 <= wall {
+        let mut t: u64 = 0;
+        while t as f64 * 1e6 <= wall {
             let tx = label_w + plot_w * (t * 1_000_000) as f64 / wall;
             let _ = write!(
                 svg,
                 "<line x1=\"{tx:.1}\" y1=\"0\" x2=\"{tx:.1}\" y2=\"{axis_y}\" stroke=\"#ddd\"/><text x=\"{tx:.1}\" y=\"{}\" text-anchor=\"middle\">{t} ms</text>",
                 axis_y + 14.0
             );
-            t += step_ms;
+            t = t.saturating_add(step_ms);
         }
         for (row, node) in totals.iter().enumerate() {
             let y = row_h * row as f64;
@@ -335,7 +344,7 @@ impl Profile {
             // The added-up rest of a long run has no place on a time axis.
             let drawn = |s: &&Span| s.node == node.node && !matches!(s.work, Work::Rest { .. });
             for s in self.spans.iter().filter(drawn) {
-                let (x0, x1) = (x(s.start_ns), x(s.start_ns + s.wall_ns));
+                let (x0, x1) = (x(s.start_ns), x(s.start_ns.saturating_add(s.wall_ns)));
                 let width = (x1 - x0).max(1.0);
                 let cpu = s.cpu_ns.map_or(width, |c| {
                     width * (c as f64 / s.wall_ns.max(1) as f64).min(1.0)
@@ -525,33 +534,67 @@ mod tests {
         assert!(
             check_spans(&flood, &["arm"])
                 .unwrap_err()
-                .contains("more than 1002 spans")
+                .contains("more than 1000 reactions")
         );
+    }
+
+    #[test]
+    fn timing_read_from_a_file_claiming_anything_is_drawn_and_added_up_within_bounds() {
+        let huge = Span {
+            node: "n".into(),
+            work: Work::Rest {
+                reactions: u32::MAX,
+                longest_ns: u64::MAX,
+            },
+            start_ns: u64::MAX,
+            wall_ns: u64::MAX,
+            cpu_ns: Some(u64::MAX),
+        };
+        let p = Profile {
+            started_ns: 0,
+            wall_ns: u64::MAX,
+            spans: vec![huge.clone(), huge, span("n", react(0), 0, 1, Some(1))],
+        };
+        let t = &p.totals()[0];
+        assert_eq!(
+            (t.reactions, t.react_ns, t.cpu_ns),
+            (u32::MAX, u64::MAX, Some(u64::MAX))
+        );
+        assert!(p.table().contains("nodes' totals"));
+        let ticks = p.timeline_svg().matches("<line").count();
+        assert!((1..=10).contains(&ticks), "{ticks} ticks");
     }
 
     #[test]
     fn a_span_times_its_work_and_its_threads_cpu() {
         let clock = Clock::now();
-        let (sum, s) = clock.time("n", Work::Build, || {
-            // Busy for a few milliseconds: the CPU time must see it.
+        // Busy until the thread has used 15 ms of CPU (however busy the machine is).
+        let (spun, s) = clock.time("n", Work::Build, || {
             let start = Instant::now();
+            let first = thread_cpu_ns();
             let mut x = 0u64;
-            while start.elapsed() < Duration::from_millis(20) {
+            while start.elapsed() < Duration::from_secs(10) {
                 x = x.wrapping_add(std::hint::black_box(1));
+                match (first, thread_cpu_ns()) {
+                    (Some(a), Some(b)) if b - a >= 15_000_000 => break,
+                    (None, _) if start.elapsed() >= Duration::from_millis(20) => break,
+                    _ => {}
+                }
             }
             x
         });
-        assert!(sum > 0);
-        assert!(s.wall_ns >= 20_000_000, "{s:?}");
+        assert!(spun > 0);
         let (_, slept) = clock.time("n", react(0), || {
             std::thread::sleep(Duration::from_millis(20))
         });
+        assert!(slept.wall_ns >= 20_000_000, "{slept:?}");
         assert!(
             slept.start_ns >= s.start_ns + s.wall_ns,
             "monotonic: {s:?} {slept:?}"
         );
         if cfg!(unix) {
-            assert!(s.cpu_ns.unwrap() >= 10_000_000, "busy: {s:?}");
+            let cpu = s.cpu_ns.unwrap();
+            assert!(cpu >= 15_000_000 && s.wall_ns >= cpu, "busy: {s:?}");
             assert!(slept.cpu_ns.unwrap() < 10_000_000, "asleep: {slept:?}");
         }
     }

@@ -728,8 +728,8 @@ fn keep_on_table(
 impl Procedural {
     /// `req.count` candidates.
     pub fn draw_batch(&self, req: &Drawing, rng: &mut dyn rand::RngCore) -> Vec<Candidate> {
-        // The randomness is drawn candidate by candidate; the pixels are painted after, each
-        // candidate on a thread of its own, over the initial image erased once for all.
+        // The randomness is drawn candidate by candidate; the pixels are painted after, over
+        // the cores, on the initial image erased once for all.
         let planned: Vec<Planned> = (0..req.count)
             .map(|_| {
                 // The instances to draw, first: the arrangement makes room for their sizes.
@@ -794,29 +794,18 @@ impl Procedural {
             .collect();
         let mut erased = req.initial.clone();
         erase_movable(req, &mut erased);
-        let erased = &erased;
-        std::thread::scope(|scope| {
-            let painting: Vec<_> = planned
-                .into_iter()
-                .map(|p| {
-                    scope.spawn(move || {
-                        let mut image = erased.clone();
-                        for (s, inst) in p.spots.iter().zip(&p.instances) {
-                            draw(req, inst, s, &mut image);
-                        }
-                        Candidate {
-                            arrangement: p.arrangement,
-                            injected_failure: p.injected,
-                            drawn: p.spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
-                            image,
-                        }
-                    })
-                })
-                .collect();
-            painting
-                .into_iter()
-                .map(|p| p.join().expect("painting a candidate panicked"))
-                .collect()
+        dallebot_scene::par::map(planned.len() as u32, |k| {
+            let p = &planned[k as usize];
+            let mut image = erased.clone();
+            for (s, inst) in p.spots.iter().zip(&p.instances) {
+                draw(req, inst, s, &mut image);
+            }
+            Candidate {
+                arrangement: p.arrangement.clone(),
+                injected_failure: p.injected.clone(),
+                drawn: p.spots.iter().map(|s| (s.class, s.u, s.v)).collect(),
+                image,
+            }
         })
     }
 }

@@ -225,7 +225,6 @@ fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
     (s, arranged)
 }
 
-/// The report's HTML.
 /// The report's HTML, and the arrangement the arm left as PNG.
 fn document(p: &Parts) -> (String, Vec<u8>) {
     let mut s = String::from(

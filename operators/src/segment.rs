@@ -36,7 +36,8 @@ pub struct Params {
     pub hole_z: f32,
     /// Use the straightforward algorithms the fast ones are tested against: imageproc's
     /// pixel-by-pixel labelling, and a labelling per level of the split's sweep. The same
-    /// segmentation, several times slower: for tests and the benchmarks' baseline.
+    /// segmentation, several times slower: for tests and the benchmarks' baseline. (Taking
+    /// apart what was put on a kept object, `split_kept`, labels the fast way either way.)
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub reference: bool,
 }

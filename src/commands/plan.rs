@@ -127,7 +127,7 @@ pub(super) fn pipeline(set: &[String], record: Option<&Path>, collect: bool) -> 
         ..RunOptions::default()
     };
     let report = dallebot::run_maybe_recorded(&df, record, |tap| executor::run(&df, options, tap))?;
-    super::run::add_timelines(&df, &report.profile);
+    super::run::add_timelines(&df, &report.profile, report.profile.started_ns);
     Ok(report)
 }
 

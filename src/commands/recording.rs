@@ -60,7 +60,8 @@ pub fn replay(args: ReplayArgs) -> Result<ExitCode> {
         report.summary_line()
     );
     // The replay wrote the report again: it shows the recorded run's time, not its own.
-    super::run::add_timelines(&df, rec.timing.as_ref().unwrap_or(&report.profile));
+    let timeline = rec.timing.as_ref().unwrap_or(&report.profile);
+    super::run::add_timelines(&df, timeline, report.profile.started_ns);
     if check {
         match replay::compare(&rec, &df, &report, &registry, None) {
             None => println!(

@@ -113,18 +113,24 @@ pub fn run(args: RunArgs) -> Result<()> {
     if args.profile {
         println!("{}", report.profile.table());
     }
-    add_timelines(&df, &report.profile);
+    add_timelines(&df, &report.profile, report.profile.started_ns);
     Ok(())
 }
 
-/// Puts the run's timeline into the reports its `report` nodes wrote on this machine.
-pub(super) fn add_timelines(df: &Dataflow, profile: &Profile) {
+/// Puts `profile`'s timeline into the reports the `report` nodes wrote on this machine since
+/// `since_ns` (nanoseconds since the Unix epoch): one written by an earlier run, or left by
+/// a report node that ran on another machine, is not this run's.
+pub(super) fn add_timelines(df: &Dataflow, profile: &Profile, since_ns: u64) {
+    // Some filesystems keep coarse times: two seconds' grace.
+    let since = std::time::UNIX_EPOCH
+        + std::time::Duration::from_nanos(since_ns.saturating_sub(2_000_000_000));
     for node in df.nodes.iter().filter(|n| n.spec.name == "report") {
         let Ok(out) = node.params.text("out") else {
             continue;
         };
         let report = Path::new(out).join("report.html");
-        if report.is_file()
+        let written = std::fs::metadata(&report).and_then(|m| m.modified());
+        if written.is_ok_and(|w| w >= since)
             && let Err(e) = dallebot::profile::add_timeline(&report, profile)
         {
             eprintln!(

@@ -28,27 +28,15 @@ impl Operator for PoseNode {
         let d: Described = ctx.require("described")?;
         let s: Selected = ctx.require("selected")?;
         let goal = from_png(s.goal()).map_err(failed)?;
-        // Each object's pose on a thread of its own; they are put together in object order.
-        let (rgb, goal, judge) = (&rgb, &goal, self.judge.as_deref());
-        let transforms = std::thread::scope(|scope| {
-            let running: Vec<_> = d
-                .objects
-                .iter()
-                .zip(&s.matches)
-                .map(|(o, m)| {
-                    let twin = m.map(|j| &s.goal_objects[j].mask);
-                    let params = &self.params;
-                    scope.spawn(move || {
-                        twin.map(|twin| {
-                            pose::estimate_judged(rgb, &o.mask, goal, twin, params, judge)
-                        })
-                    })
-                })
-                .collect();
-            running
-                .into_iter()
-                .map(|r| r.join().expect("a pose estimate panicked"))
-                .collect()
+        // The objects' poses over the cores, put together in object order.
+        let judge = self.judge.as_deref();
+        let n = d.objects.len().min(s.matches.len());
+        let transforms = dallebot_scene::par::map(n as u32, |k| {
+            let k = k as usize;
+            s.matches[k].map(|j| {
+                let twin = &s.goal_objects[j].mask;
+                pose::estimate_judged(&rgb, &d.objects[k].mask, &goal, twin, &self.params, judge)
+            })
         });
         ctx.send("transforms", &Transforms { transforms })
     }

@@ -1,9 +1,9 @@
-//! Rows of an image computed on every core, in order: the result does not depend on how
-//! many cores there are or which finishes first.
+//! Work split over every core and put together in order: the result does not depend on
+//! how many cores there are or which finishes first.
 
-/// `f` of each row `0..h`, in row order, with the rows split in contiguous bands, one per
-/// core.
-pub fn rows<T: Send>(h: u32, f: impl Fn(u32) -> T + Sync) -> Vec<T> {
+/// `f` of each of `0..h` (an image's rows, a batch's candidates), in order, split in
+/// contiguous bands, one thread per core.
+pub fn map<T: Send>(h: u32, f: impl Fn(u32) -> T + Sync) -> Vec<T> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u32;
     let band = h.div_ceil(cores.clamp(1, h.max(1)));
     if band >= h {
@@ -25,10 +25,10 @@ pub fn rows<T: Send>(h: u32, f: impl Fn(u32) -> T + Sync) -> Vec<T> {
 #[cfg(test)]
 mod tests {
     #[test]
-    fn rows_come_back_in_order_for_any_height() {
+    fn results_come_back_in_order_for_any_count() {
         for h in [0, 1, 2, 3, 7, 480] {
             assert_eq!(
-                super::rows(h, |v| v * 2),
+                super::map(h, |v| v * 2),
                 (0..h).map(|v| v * 2).collect::<Vec<_>>()
             );
         }

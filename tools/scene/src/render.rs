@@ -201,17 +201,8 @@ fn shadows(scene: &Scene, labels_full: &[Vec<bool>], w: u32, h: u32) -> Vec<f32>
         }
         box_blur(&box_blur(&m, w, h, radius), w, h, radius)
     };
-    // Each object's shadow on a thread of its own; the darkest of them, in any order.
-    let maps: Vec<Vec<f32>> = std::thread::scope(|s| {
-        let shadow_of = &shadow_of;
-        let running: Vec<_> = (0..scene.objects.len())
-            .map(|k| s.spawn(move || shadow_of(k)))
-            .collect();
-        running
-            .into_iter()
-            .map(|r| r.join().expect("a shadow panicked"))
-            .collect()
-    });
+    // The objects' shadows over the cores; the darkest of them, in any order.
+    let maps = crate::par::map(scene.objects.len() as u32, |k| shadow_of(k as usize));
     let mut out = vec![0f32; (w * h) as usize];
     for m in maps {
         for (a, b) in out.iter_mut().zip(m) {
@@ -302,7 +293,7 @@ pub fn render(scene: &Scene) -> Rendered {
     };
     let grain = grain(&scene.table);
     // Rows are independent: they are drawn on every core and put together in order.
-    let rows = crate::par::rows(h, |v| {
+    let rows = crate::par::map(h, |v| {
         let mut row = Row::new(w as usize, n);
         for u in 0..w {
             let (uc, vc) = (u as f64 + 0.5, v as f64 + 0.5);
@@ -413,7 +404,7 @@ fn shade(scene: &Scene, colour: &[[f32; 3]], object_weight: &[f32], shadow: &[f3
         scene.camera.intrinsics.width,
         scene.camera.intrinsics.height,
     );
-    let rows = crate::par::rows(h, |v| {
+    let rows = crate::par::map(h, |v| {
         let mut row = Vec::with_capacity(3 * w as usize);
         for u in 0..w {
             let i = (v * w + u) as usize;
