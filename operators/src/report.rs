@@ -161,12 +161,13 @@ pub fn executed_layout(p: &Parts) -> Layout {
 }
 
 /// The execution section: outcome, trajectory plots against the limits, the arrangement
-/// the arm left (returned as PNG, for `arranged.png`) beside the planned one (`planned`, PNG).
-fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
+/// the arm left beside the planned one.
+fn execution_html(p: &Parts, pictures: &Pictures, s: &mut String) {
     let e = &p.executed;
     let o = &e.outcome;
     let (w, h) = p.initial.dimensions();
-    let mut s = format!(
+    let _ = write!(
+        s,
         "<h2>Execution on the arm ({})</h2><p>{} of {} steps in {:.2} s of motion; ",
         escape(&e.backend),
         o.steps_done,
@@ -184,15 +185,10 @@ fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
     }
     s.push_str("</p>");
     s.push_str(&dallebot_bridge::plots::svg(&e.series, e.limit_fraction));
-    let arranged = png(&render_arrangement(
-        &p.initial,
-        &p.described,
-        &executed_layout(p),
-    ));
     s.push_str("<div>");
-    s.push_str(&figure(planned, w, h, &[], "planned arrangement"));
+    s.push_str(&figure(&pictures.planned, w, h, &[], "planned arrangement"));
     s.push_str(&figure(
-        &arranged,
+        &pictures.arranged,
         w,
         h,
         &[],
@@ -222,11 +218,39 @@ fn execution_html(p: &Parts, planned: &[u8]) -> (String, Vec<u8>) {
         }
     }
     s.push_str("</table>");
-    (s, arranged)
 }
 
-/// The report's HTML, and the arrangement the arm left as PNG.
-fn document(p: &Parts) -> (String, Vec<u8>) {
+/// The report's own full-size pictures as PNG.
+struct Pictures {
+    initial: Vec<u8>,
+    planned: Vec<u8>,
+    /// The arrangement the arm left.
+    arranged: Vec<u8>,
+}
+
+/// Draws and encodes the [`Pictures`] at once, on the cores: the report is the run's last
+/// step, so its time is the user's wait.
+fn pictures(p: &Parts) -> Pictures {
+    let panicked = "drawing a report picture panicked";
+    std::thread::scope(|s| {
+        let initial = s.spawn(|| png(&p.initial));
+        let planned = s.spawn(|| png(&render_arrangement(&p.initial, &p.described, &p.layout)));
+        let arranged = png(&render_arrangement(
+            &p.initial,
+            &p.described,
+            &executed_layout(p),
+        ));
+        Pictures {
+            initial: initial.join().expect(panicked),
+            planned: planned.join().expect(panicked),
+            arranged,
+        }
+    })
+}
+
+/// The report's HTML, and its pictures.
+fn document(p: &Parts) -> (String, Pictures) {
+    let pictures = pictures(p);
     let mut s = String::from(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>dallebot run</title><style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}figure{display:inline-block;margin:.4em;vertical-align:top}figcaption{max-width:420px;font-size:90%}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}.fail{color:#a00}.pass{color:#070}</style></head><body><h1>dallebot run</h1>",
     );
@@ -241,15 +265,14 @@ fn document(p: &Parts) -> (String, Vec<u8>) {
         }
     );
     steps_html(p, &mut s);
-    scene_html(p, &mut s);
+    scene_html(p, &pictures, &mut s);
     prompt_html(p, &mut s);
     candidates_html(p, &mut s);
     goal_html(p, &mut s);
-    let planned = arrangement_html(p, &mut s);
-    let (execution, arranged) = execution_html(p, &planned);
-    s.push_str(&execution);
+    arrangement_html(p, &pictures, &mut s);
+    execution_html(p, &pictures, &mut s);
     s.push_str("</body></html>\n");
-    (s, arranged)
+    (s, pictures)
 }
 
 /// The auto-regressive run's goal images, one per step, beside the view each started from;
@@ -280,7 +303,7 @@ fn steps_html(p: &Parts, s: &mut String) {
 }
 
 /// The initial image with the objects found, and their nouns and captions.
-fn scene_html(p: &Parts, s: &mut String) {
+fn scene_html(p: &Parts, pictures: &Pictures, s: &mut String) {
     let (w, h) = p.initial.dimensions();
     let d = &p.described;
     let marks: Vec<(f64, f64, String)> = d
@@ -294,7 +317,7 @@ fn scene_html(p: &Parts, s: &mut String) {
         .collect();
     s.push_str("<h2>Initial scene</h2>");
     s.push_str(&figure(
-        &png(&p.initial),
+        &pictures.initial,
         w,
         h,
         &marks,
@@ -422,8 +445,8 @@ fn goal_html(p: &Parts, s: &mut String) {
     s.push_str("</table>");
 }
 
-/// The planned arrangement rendered, and the steps; returns the rendering as PNG.
-fn arrangement_html(p: &Parts, s: &mut String) -> Vec<u8> {
+/// The planned arrangement rendered, and the steps.
+fn arrangement_html(p: &Parts, pictures: &Pictures, s: &mut String) {
     let (w, h) = p.initial.dimensions();
     let d = &p.described;
     let _ = write!(
@@ -431,7 +454,6 @@ fn arrangement_html(p: &Parts, s: &mut String) -> Vec<u8> {
         "<h2>Planned arrangement ({})</h2>",
         escape(&p.layout.mode)
     );
-    let arranged = png(&render_arrangement(&p.initial, d, &p.layout));
     let final_marks: Vec<(f64, f64, String)> = p
         .layout
         .goal
@@ -440,7 +462,7 @@ fn arrangement_html(p: &Parts, s: &mut String) -> Vec<u8> {
         .map(|(k, g)| (g.x, g.y, k.to_string()))
         .collect();
     s.push_str(&figure(
-        &arranged,
+        &pictures.planned,
         w,
         h,
         &final_marks,
@@ -465,7 +487,6 @@ fn arrangement_html(p: &Parts, s: &mut String) -> Vec<u8> {
         );
     }
     s.push_str("</table>");
-    arranged
 }
 
 /// The plan in a few lines for a terminal: each object's move, then the steps.
@@ -552,7 +573,7 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
     let plan_path = dir.join(name);
     std::fs::write(&plan_path, plan)
         .map_err(|e| format!("cannot write `{}`: {e}", plan_path.display()))?;
-    let (html, arranged) = document(p);
+    let (html, pictures) = document(p);
     let path = dir.join("report.html");
     std::fs::write(&path, html).map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("goal.png");
@@ -560,7 +581,7 @@ pub fn write(dir: &Path, p: &Parts) -> Result<(), String> {
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     // The arrangement the arm left, as a picture of its own (the rating study shows it).
     let path = dir.join("arranged.png");
-    std::fs::write(&path, arranged)
+    std::fs::write(&path, pictures.arranged)
         .map_err(|e| format!("cannot write `{}`: {e}", path.display()))?;
     let path = dir.join("summary.txt");
     std::fs::write(&path, summary(p))

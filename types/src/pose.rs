@@ -36,7 +36,12 @@ impl Pose2 {
 
     /// A point of the table frame in the object's frame.
     pub fn inverse_apply(&self, x: f64, y: f64) -> (f64, f64) {
-        let (s, c) = self.theta.sin_cos();
+        self.inverse_apply_turned(self.theta.sin_cos(), x, y)
+    }
+
+    /// [`Pose2::inverse_apply`] with the angle's sine and cosine given, as `theta.sin_cos()`
+    /// (for many points of one pose, they are computed once).
+    pub fn inverse_apply_turned(&self, (s, c): (f64, f64), x: f64, y: f64) -> (f64, f64) {
         let (dx, dy) = (x - self.x, y - self.y);
         (c * dx + s * dy, -s * dx + c * dy)
     }

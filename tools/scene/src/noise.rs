@@ -24,33 +24,78 @@ fn floor(x: f64) -> f64 {
     if t > x { t - 1.0 } else { t }
 }
 
-/// Smooth value noise in [0, 1) at `(x, y)` in lattice units.
-pub fn value(seed: u64, x: f64, y: f64) -> f64 {
+/// The hashes of a lattice cell's four corners.
+#[derive(Clone, Copy)]
+struct Cell {
+    seed: u64,
+    i: i64,
+    j: i64,
+    corners: [f64; 4],
+}
+
+impl Cell {
+    fn new(seed: u64, i: i64, j: i64) -> Cell {
+        Cell {
+            seed,
+            i,
+            j,
+            corners: [
+                lattice(seed, i, j),
+                lattice(seed, i + 1, j),
+                lattice(seed, i, j + 1),
+                lattice(seed, i + 1, j + 1),
+            ],
+        }
+    }
+}
+
+/// [`value`] with the cell of the last call remembered.
+#[inline]
+fn value_in(cell: &mut Option<Cell>, seed: u64, x: f64, y: f64) -> f64 {
     let (fx, fy) = (floor(x), floor(y));
     let (i, j) = (fx as i64, fy as i64);
+    let c = match cell {
+        Some(c) if c.seed == seed && c.i == i && c.j == j => c,
+        _ => cell.insert(Cell::new(seed, i, j)),
+    };
+    let [a, b, c, d] = c.corners;
     let (tx, ty) = (smooth(x - fx), smooth(y - fy));
-    let a = lattice(seed, i, j);
-    let b = lattice(seed, i + 1, j);
-    let c = lattice(seed, i, j + 1);
-    let d = lattice(seed, i + 1, j + 1);
     let top = a + (b - a) * tx;
     let bottom = c + (d - c) * tx;
     top + (bottom - top) * ty
 }
 
+/// Smooth value noise in [0, 1) at `(x, y)` in lattice units.
+pub fn value(seed: u64, x: f64, y: f64) -> f64 {
+    value_in(&mut None, seed, x, y)
+}
+
 /// Fractal noise: four octaves of [`value`], in [0, 1).
 pub fn fractal(seed: u64, x: f64, y: f64) -> f64 {
-    let mut sum = 0.0;
-    let mut amp = 0.5;
-    let mut f = 1.0;
-    let mut norm = 0.0;
-    for o in 0..4 {
-        sum += amp * value(seed.wrapping_add(o), x * f, y * f);
-        norm += amp;
-        amp *= 0.5;
-        f *= 2.0;
+    Fractal::default().at(seed, x, y)
+}
+
+/// [`fractal`] noise for a run of nearby samples, as a renderer's row draws them: each
+/// octave's last lattice cell is remembered, and a sample in the same cell as the one
+/// before (the usual case: a cell spans many pixels) skips its corners' hashes. The values
+/// are [`fractal`]'s, bit for bit.
+#[derive(Clone, Copy, Default)]
+pub struct Fractal([Option<Cell>; 4]);
+
+impl Fractal {
+    pub fn at(&mut self, seed: u64, x: f64, y: f64) -> f64 {
+        let mut sum = 0.0;
+        let mut amp = 0.5;
+        let mut f = 1.0;
+        let mut norm = 0.0;
+        for (o, cell) in self.0.iter_mut().enumerate() {
+            sum += amp * value_in(cell, seed.wrapping_add(o as u64), x * f, y * f);
+            norm += amp;
+            amp *= 0.5;
+            f *= 2.0;
+        }
+        sum / norm
     }
-    sum / norm
 }
 
 #[cfg(test)]
@@ -85,6 +130,17 @@ mod tests {
             -1e15 - 0.5,
         ] {
             assert_eq!(floor(x), x.floor(), "{x}");
+        }
+    }
+
+    #[test]
+    fn remembered_cells_give_the_same_noise() {
+        let mut f = Fractal::default();
+        for k in 0..2000 {
+            // Steps much smaller than a cell, and a seed change now and then.
+            let (x, y) = (k as f64 * 0.013 - 7.0, k as f64 * 0.007 + 3.0);
+            let seed = 11 + (k / 500) as u64;
+            assert_eq!(f.at(seed, x, y).to_bits(), fractal(seed, x, y).to_bits());
         }
     }
 

@@ -91,7 +91,38 @@ const FLOOR: f64 = -0.72;
 /// Subsamples per pixel side for the colour (anti-aliased edges, like a real lens).
 const SUB: u32 = 2;
 
-/// `t`'s grain direction, computed once per rendering rather than per sample.
+/// What every sample of a rendering needs, computed once: the scene, each object's pixel
+/// box and the sine and cosine of its angle, and the wood grain's direction.
+struct View<'a> {
+    scene: &'a Scene,
+    boxes: Vec<(i64, i64, i64, i64)>,
+    turns: Vec<(f64, f64)>,
+    grain: (f64, f64),
+}
+
+impl View<'_> {
+    fn of(scene: &Scene) -> View<'_> {
+        View {
+            scene,
+            boxes: boxes(scene),
+            turns: scene
+                .objects
+                .iter()
+                .map(|o| o.pose.theta.sin_cos())
+                .collect(),
+            grain: grain(&scene.table),
+        }
+    }
+
+    /// Table-frame point (x, y) in object `k`'s frame.
+    fn to_object(&self, k: usize, x: f64, y: f64) -> (f64, f64) {
+        self.scene.objects[k]
+            .pose
+            .inverse_apply_turned(self.turns[k], x, y)
+    }
+}
+
+/// `t`'s grain direction.
 fn grain(t: &Table) -> (f64, f64) {
     match t.finish {
         Finish::Wood { angle, .. } => angle.sin_cos(),
@@ -99,14 +130,22 @@ fn grain(t: &Table) -> (f64, f64) {
     }
 }
 
-fn table_colour(t: &Table, (s, c): (f64, f64), x: f64, y: f64) -> Rgb {
-    let n = noise::fractal(t.texture, x * 40.0, y * 40.0);
+/// The table's and the floor's noise along one row of samples (see [`noise::Fractal`]).
+#[derive(Default)]
+struct RowNoise {
+    table: noise::Fractal,
+    warp: noise::Fractal,
+    floor: noise::Fractal,
+}
+
+fn table_colour(t: &Table, (s, c): (f64, f64), noise: &mut RowNoise, x: f64, y: f64) -> Rgb {
+    let n = noise.table.at(t.texture, x * 40.0, y * 40.0);
     let k = match t.finish {
         Finish::Wood { spacing, .. } => {
             let across = -s * x + c * y;
             let along = c * x + s * y;
             // Rings, bent by low-frequency noise, and fine streaks along the grain.
-            let warp = noise::fractal(t.texture ^ 1, along * 6.0, across * 30.0) * 3.0;
+            let warp = noise.warp.at(t.texture ^ 1, along * 6.0, across * 30.0) * 3.0;
             let ring =
                 (0.5 + 0.5 * (std::f64::consts::TAU * (across / spacing + warp)).sin()).powi(3);
             let streak = noise::value(t.texture ^ 2, along * 8.0, across * 900.0);
@@ -127,8 +166,8 @@ fn table_colour(t: &Table, (s, c): (f64, f64), x: f64, y: f64) -> Rgb {
     ]
 }
 
-fn floor_colour(seed: u64, x: f64, y: f64) -> Rgb {
-    let n = noise::fractal(seed ^ 7, x * 25.0, y * 25.0) as f32;
+fn floor_colour(seed: u64, noise: &mut RowNoise, x: f64, y: f64) -> Rgb {
+    let n = noise.floor.at(seed ^ 7, x * 25.0, y * 25.0) as f32;
     [0.16 + 0.06 * n, 0.15 + 0.05 * n, 0.14 + 0.05 * n]
 }
 
@@ -160,22 +199,14 @@ fn boxes(scene: &Scene) -> Vec<(i64, i64, i64, i64)> {
 }
 
 /// Which object (topmost) is at table point (x, y), and what it shows there.
-fn hit(
-    scene: &Scene,
-    boxes: &[(i64, i64, i64, i64)],
-    u: f64,
-    v: f64,
-    x: f64,
-    y: f64,
-) -> Option<(usize, crate::instance::Surface)> {
-    for k in (0..scene.objects.len()).rev() {
-        let b = boxes[k];
+fn hit(view: &View, u: f64, v: f64, x: f64, y: f64) -> Option<(usize, crate::instance::Surface)> {
+    for k in (0..view.scene.objects.len()).rev() {
+        let b = view.boxes[k];
         if u < b.0 as f64 || v < b.1 as f64 || u >= b.2 as f64 || v >= b.3 as f64 {
             continue;
         }
-        let o = &scene.objects[k];
-        let (lx, ly) = o.pose.inverse_apply(x, y);
-        if let Some(s) = o.instance.surface(lx, ly) {
+        let (lx, ly) = view.to_object(k, x, y);
+        if let Some(s) = view.scene.objects[k].instance.surface(lx, ly) {
             return Some((k, s));
         }
     }
@@ -285,16 +316,16 @@ impl Row {
 pub fn render(scene: &Scene) -> Rendered {
     let cam = &scene.camera;
     let (w, h) = (cam.intrinsics.width, cam.intrinsics.height);
-    let boxes = boxes(scene);
+    let view = View::of(scene);
     let n = scene.objects.len();
     let (s, c) = scene.table.light_angle.sin_cos();
     let centre_light = |x: f64, y: f64| -> f32 {
         (1.0 + scene.table.light_gradient * (c * x + s * y) / 0.27) as f32
     };
-    let grain = grain(&scene.table);
     // Rows are independent: they are drawn on every core and put together in order.
     let rows = crate::par::map(h, |v| {
         let mut row = Row::new(w as usize, n);
+        let mut noise = RowNoise::default();
         for u in 0..w {
             let (uc, vc) = (u as f64 + 0.5, v as f64 + 0.5);
             let p = cam
@@ -304,9 +335,9 @@ pub fn render(scene: &Scene) -> Rendered {
             // (what `hit` finds, without drawing the point again).
             let mut top = None;
             for k in 0..n {
-                let b = boxes[k];
+                let b = view.boxes[k];
                 if (u as i64) >= b.0 && (u as i64) < b.2 && (v as i64) >= b.1 && (v as i64) < b.3 {
-                    let (lx, ly) = scene.objects[k].pose.inverse_apply(p.x, p.y);
+                    let (lx, ly) = view.to_object(k, p.x, p.y);
                     let surface = scene.objects[k].instance.surface(lx, ly);
                     row.footprint[k][u as usize] = surface.is_some();
                     if let Some(s) = surface {
@@ -326,7 +357,7 @@ pub fn render(scene: &Scene) -> Rendered {
             };
             let q = cam.on_plane(uc, vc, z).unwrap_or(p);
             row.depth[u as usize] = (cam.depth_of(q) * 1000.0).round() as u16;
-            let (acc, on_object) = supersample(scene, &boxes, grain, u, v, p);
+            let (acc, on_object) = supersample(&view, &mut noise, u, v, p);
             let norm = 1.0 / (SUB * SUB) as f32;
             let light = centre_light(p.x, p.y);
             row.colour[u as usize] = [
@@ -367,13 +398,13 @@ pub fn render(scene: &Scene) -> Rendered {
 /// The colour of pixel (u, v) from SUB x SUB samples (floor, object or table), summed, and
 /// how many of the samples fell on an object. `p` is the pixel centre on the table plane.
 fn supersample(
-    scene: &Scene,
-    boxes: &[(i64, i64, i64, i64)],
-    grain: (f64, f64),
+    view: &View,
+    noise: &mut RowNoise,
     u: u32,
     v: u32,
     p: Point3<f64>,
 ) -> ([f32; 3], f32) {
+    let scene = view.scene;
     let cam = &scene.camera;
     let mut acc = [0f32; 3];
     let mut on_object = 0f32;
@@ -383,12 +414,12 @@ fn supersample(
             let sv = v as f64 + (b as f64 + 0.5) / SUB as f64;
             let sp = cam.on_plane(su, sv, 0.0).unwrap_or(p);
             let c = if !on_table(scene, su, sv) {
-                floor_colour(scene.table.texture, sp.x, sp.y)
-            } else if let Some((_, s)) = hit(scene, boxes, su, sv, sp.x, sp.y) {
+                floor_colour(scene.table.texture, noise, sp.x, sp.y)
+            } else if let Some((_, s)) = hit(view, su, sv, sp.x, sp.y) {
                 on_object += 1.0;
                 s.albedo
             } else {
-                table_colour(&scene.table, grain, sp.x, sp.y)
+                table_colour(&scene.table, view.grain, noise, sp.x, sp.y)
             };
             for j in 0..3 {
                 acc[j] += c[j];
