@@ -318,3 +318,72 @@ fn comfyui_plans_with_the_shipped_workflow() {
     assert!(last_step, "{}", stderr(&o));
     assert!(state.lock().unwrap().history_asked_each(|n| n == 1));
 }
+
+/// Each reaction of `node` in the recorded run: when it started and ended, in nanoseconds
+/// since the epoch.
+fn reactions(recording: &Path, node: &str) -> Vec<(u64, u64)> {
+    let recording = dallebot::record::Recording::open(recording).unwrap();
+    let timing = recording.timing.expect("the run's timing");
+    timing
+        .spans
+        .iter()
+        .filter(|s| s.node == node && matches!(s.work, dallebot::profile::Work::React { .. }))
+        .map(|s| (s.start_ns, s.start_ns + s.wall_ns))
+        .collect()
+}
+
+#[test]
+fn the_first_pick_is_taken_before_the_rest_of_the_batch_is_in() {
+    let (dir, fake) = openai_scene();
+    // One request at a time: the candidates arrive a second apart.
+    *fake.latency.lock().unwrap() = std::time::Duration::from_secs(1);
+    let key = [("OPENAI_API_KEY", fake::KEY)];
+    let set = |pick: &str| {
+        vec![
+            "imagine.backend=openai".to_owned(),
+            format!("imagine.url={}/v1", fake.url),
+            "imagine.cache=none".to_owned(),
+            "imagine.count=3".to_owned(),
+            "imagine.concurrency=1".to_owned(),
+            format!("select.pick={pick}"),
+        ]
+    };
+    let first = dir.path().join("first.mcap");
+    let o = plan(dir.path(), "first", &key, &set("first"), Some(&first));
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Selected on the first candidate while the generator still drew the other two; select
+    // lets them go as they come, a reaction each, without analysing them.
+    let generated = reactions(&first, "imagine")[0].1;
+    let select = reactions(&first, "select");
+    assert_eq!(select.len(), 3, "a reaction per candidate");
+    let wall = |(start, end): (u64, u64)| end - start;
+    assert!(
+        select[0].1 + 500_000_000 < generated,
+        "selected at {} ns, the generator done at {generated}",
+        select[0].1
+    );
+    assert!(
+        select[1..].iter().all(|&r| 5 * wall(r) < wall(select[0])),
+        "the candidates let go took as long as the one analysed: {select:?}"
+    );
+    let report = std::fs::read_to_string(dir.path().join("first/report.html")).unwrap();
+    assert!(
+        report
+            .contains("1 of the batch's 3 candidates were in when the first one to pass was taken"),
+        "the report says what was taken"
+    );
+    // What was let go is in no decision: the recording replays bit for bit.
+    let o = Command::new(env!("CARGO_BIN_EXE_dallebot"))
+        .args(["replay", "--check", path_str(&first)])
+        .env_remove("OPENAI_API_KEY")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}{}", common::stdout(&o), stderr(&o));
+
+    // The best needs the whole batch: selected once the last candidate is analysed.
+    let best = dir.path().join("best.mcap");
+    let o = plan(dir.path(), "best", &key, &set("best"), Some(&best));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let generated = reactions(&best, "imagine")[0].1;
+    assert!(reactions(&best, "select").last().unwrap().1 > generated);
+}

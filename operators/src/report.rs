@@ -368,6 +368,14 @@ fn candidates_html(p: &Parts, s: &mut String) {
         );
     }
     s.push_str(".</p>");
+    if c.images.len() < c.of as usize {
+        let _ = write!(
+            s,
+            "<p>{} of the batch's {} candidates were in when the first one to pass was taken (<code>select.pick=first</code>, or <code>nf</code>); the rest were not waited for.</p>",
+            c.images.len(),
+            c.of
+        );
+    }
     for (k, img) in c.images.iter().enumerate() {
         let v = p.selected.verdicts.iter().find(|v| v.candidate == k);
         let verdict = match v.and_then(|v| v.rejected.as_ref()) {

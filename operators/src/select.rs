@@ -71,7 +71,43 @@ pub struct Verdict {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Selection {
     pub verdicts: Vec<Verdict>,
+    /// The passing candidate of highest similarity (under `FirstImage`, the first).
     pub chosen: Option<usize>,
+}
+
+/// Which passing candidate of a batch is taken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pick {
+    /// The one of highest similarity, once the whole batch is in (the paper's).
+    Best,
+    /// The first in batch order: known as soon as it and the candidates before it are.
+    First,
+}
+
+impl std::str::FromStr for Pick {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Pick, String> {
+        match s {
+            "best" => Ok(Pick::Best),
+            "first" => Ok(Pick::First),
+            other => Err(format!("unknown pick `{other}`: use best or first")),
+        }
+    }
+}
+
+impl Selection {
+    /// The candidate `pick` takes, if any passed.
+    pub fn picked(&self, pick: Pick) -> Option<usize> {
+        match pick {
+            Pick::Best => self.chosen,
+            Pick::First => self
+                .verdicts
+                .iter()
+                .find(|v| v.rejected.is_none())
+                .map(|v| v.candidate),
+        }
+    }
 }
 
 /// Similarities scaled to integers for the assignment solver (it needs a total order).
@@ -611,5 +647,27 @@ mod tests {
         assert_eq!(nf.chosen, Some(0));
         assert!(nf.verdicts.iter().all(|v| v.rejected.is_none()));
         assert_eq!(nf.verdicts[1].matches.iter().flatten().count(), 2);
+    }
+
+    #[test]
+    fn the_first_pick_takes_the_earliest_passing_candidate() {
+        let real = vec![seen(0, [1.0, 0.0]), seen(40, [0.0, 1.0])];
+        let missing = vec![seen(60, [0.0, 1.0])];
+        let fair = vec![seen(60, [0.6, 1.0]), seen(20, [1.0, 0.6])];
+        let good = vec![seen(60, [0.1, 1.0]), seen(20, [1.0, 0.1])];
+        let w = MatchWeights::default();
+        let s = select(&real, &[missing, fair, good], &w, Filtering::Full);
+        assert!(s.verdicts[1].score < s.verdicts[2].score);
+        assert_eq!(s.picked(Pick::Best), Some(2));
+        assert_eq!(s.picked(Pick::First), Some(1));
+        let none = select(&real, &[vec![]], &w, Filtering::Full);
+        assert_eq!(none.picked(Pick::First), None);
+        assert_eq!("first".parse(), Ok(Pick::First));
+        assert!(
+            "soonest"
+                .parse::<Pick>()
+                .unwrap_err()
+                .contains("best or first")
+        );
     }
 }

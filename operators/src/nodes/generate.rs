@@ -267,60 +267,64 @@ fn drawable(d: &Described) -> Result<(), OperatorError> {
 
 struct SelectNode {
     filtering: Filtering,
+    /// `First` under `nf`, which takes the first candidate whatever it shows.
+    pick: select::Pick,
     attempts: u32,
     history: Vec<String>,
     segmenter: Arc<dyn Segmenter>,
     describer: Arc<dyn Describer>,
     weights: select::MatchWeights,
-    /// The batch arriving: its parts so far, each with the analysis of its candidates,
-    /// running while the rest arrive.
+    /// The batch arriving: its parts so far in the order they came, each with the analysis
+    /// of its candidates, running while the rest arrive.
     batch: Vec<(Candidates, Analysis)>,
+    /// A batch settled before all of it came: its parts still to come are let go.
+    rest: Option<Rest>,
 }
 
-type Analysis = std::thread::JoinHandle<Result<Vec<Vec<select::Seen>>, OperatorError>>;
+/// Objects seen in each candidate of a part of a batch.
+type Seen = Vec<Vec<select::Seen>>;
 
-/// A whole batch and each candidate's objects.
-type Batch = (Candidates, Vec<Vec<select::Seen>>);
+/// A part's analysis: on a thread of its own until its objects are needed.
+struct Analysis {
+    running: Option<std::thread::JoinHandle<Result<Seen, OperatorError>>>,
+    seen: Seen,
+}
 
-/// The parts of one batch (in the order they arrived) as one, in candidate order, with
-/// their candidates' objects.
-fn assemble(mut parts: Vec<(Candidates, Analysis)>) -> Result<Batch, OperatorError> {
-    // The cost when the last part arrived.
-    let cost = parts.last().and_then(|(c, _)| c.cost);
-    parts.sort_by_key(|(c, _)| c.first);
-    let mut all: Option<Candidates> = None;
-    let mut seen = Vec::new();
-    for (c, analysis) in parts {
-        let objects = analysis
-            .join()
-            .map_err(|_| failed("a candidate's analysis panicked"))??;
-        seen.extend(objects);
-        match all.as_mut() {
-            None => {
-                all = Some(Candidates {
-                    first: 0,
-                    cost,
-                    ..c
-                })
-            }
-            Some(a) => {
-                a.images.extend(c.images);
-                a.arrangements.extend(c.arrangements);
-                a.injected_failures.extend(c.injected_failures);
-            }
+impl Analysis {
+    fn finish(&mut self) -> Result<&Seen, OperatorError> {
+        if let Some(h) = self.running.take() {
+            self.seen = h
+                .join()
+                .map_err(|_| failed("a candidate's analysis panicked"))??;
         }
+        Ok(&self.seen)
     }
-    Ok((all.expect("a batch has a part"), seen))
+}
+
+/// The candidates of a settled batch that are still to come.
+struct Rest {
+    attempt: u32,
+    of: u32,
+    left: usize,
+}
+
+/// Candidates in batch order from the batch's first, with each one's objects.
+type Batch = (Candidates, Seen);
+
+/// A part's candidates, as a range of the batch.
+fn range(c: &Candidates) -> std::ops::Range<usize> {
+    c.first as usize..c.first as usize + c.images.len()
 }
 
 impl SelectNode {
-    /// Takes a part of the batch and analyses its candidates; the whole batch once it is in.
+    /// Takes a part of the batch and starts the analysis of its candidates; whether the
+    /// whole batch is in.
     fn arrive(
         &mut self,
         c: Candidates,
         d: &Described,
         initial: &image::RgbImage,
-    ) -> Result<Option<Batch>, OperatorError> {
+    ) -> Result<bool, OperatorError> {
         if let Some((b, _)) = self.batch.first()
             && (b.attempt != c.attempt || b.of != c.of)
         {
@@ -330,7 +334,6 @@ impl SelectNode {
             )));
         }
         // Parts that leave a gap or overlap would assemble into the wrong batch.
-        let range = |c: &Candidates| c.first as usize..c.first as usize + c.images.len();
         let (mine, of) = (range(&c), c.of as usize);
         if mine.is_empty()
             || mine.end > of
@@ -344,7 +347,6 @@ impl SelectNode {
                 mine.start, mine.end, c.attempt
             )));
         }
-        let arrived: usize = self.batch.iter().map(|(b, _)| b.images.len()).sum();
         let images: Vec<image::RgbImage> = c
             .images
             .iter()
@@ -370,22 +372,96 @@ impl SelectNode {
             select::candidates_objects(perception, &images, &initial, &kept, &stationary)
                 .map_err(failed)
         });
-        let complete = arrived + c.images.len() == of;
+        let analysis = Analysis {
+            running: Some(analysis),
+            seen: Vec::new(),
+        };
         self.batch.push((c, analysis));
-        complete
-            .then(|| assemble(std::mem::take(&mut self.batch)))
-            .transpose()
+        Ok(self.arrived() == of)
+    }
+
+    fn arrived(&self) -> usize {
+        self.batch.iter().map(|(c, _)| c.images.len()).sum()
+    }
+
+    /// The batch's candidates in so far without a gap from its first (all of them once the
+    /// batch is in), their analyses finished, as one part.
+    fn leading(&mut self) -> Result<Batch, OperatorError> {
+        // The cost when the last part arrived.
+        let cost = self.batch.last().and_then(|(c, _)| c.cost);
+        let mut order: Vec<usize> = (0..self.batch.len()).collect();
+        order.sort_by_key(|&k| self.batch[k].0.first);
+        let mut all: Option<Candidates> = None;
+        let mut seen = Vec::new();
+        for k in order {
+            let (c, analysis) = &mut self.batch[k];
+            if c.first as usize != seen.len() {
+                break;
+            }
+            seen.extend(analysis.finish()?.iter().cloned());
+            match all.as_mut() {
+                None => {
+                    all = Some(Candidates {
+                        cost,
+                        images: c.images.clone(),
+                        arrangements: c.arrangements.clone(),
+                        injected_failures: c.injected_failures.clone(),
+                        generator: c.generator.clone(),
+                        ..*c
+                    })
+                }
+                Some(a) => {
+                    a.images.extend(c.images.iter().cloned());
+                    a.arrangements.extend(c.arrangements.iter().cloned());
+                    a.injected_failures
+                        .extend(c.injected_failures.iter().cloned());
+                }
+            }
+        }
+        Ok((all.expect("the batch's first part is in"), seen))
+    }
+
+    /// Whether `c` is a part of a batch settled before it came (and is let go).
+    fn let_go(&mut self, c: &Candidates) -> Result<bool, OperatorError> {
+        let Some(rest) = self.rest.as_mut() else {
+            return Ok(false);
+        };
+        if rest.attempt != c.attempt || rest.of != c.of || c.images.len() > rest.left {
+            return Err(failed(format!(
+                "candidates {}..{} of batch {} (of {}) arrived while {} candidates of batch {} (of {}) were still to come",
+                c.first,
+                c.first as usize + c.images.len(),
+                c.attempt,
+                c.of,
+                rest.left,
+                rest.attempt,
+                rest.of
+            )));
+        }
+        rest.left -= c.images.len();
+        if rest.left == 0 {
+            self.rest = None;
+        }
+        Ok(true)
     }
 }
 
 impl Operator for SelectNode {
     fn react(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let c: Candidates = ctx.require("candidates")?;
+        if self.let_go(&c)? {
+            return Ok(());
+        }
         let d: Described = ctx.require("described")?;
         let initial = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
-        let Some((c, generated)) = self.arrive(c, &d, &initial)? else {
+        let complete = self.arrive(c, &d, &initial)?;
+        // The best needs the whole batch; the first may be among those in so far.
+        if !complete
+            && (self.pick == select::Pick::Best || !self.batch.iter().any(|(c, _)| c.first == 0))
+        {
             return Ok(());
-        };
+        }
+        let (c, generated) = self.leading()?;
         // Compared by cosine, the two sides' embeddings must come from one describer.
         let lengths = |objects: &[select::Seen]| objects.first().map(|o| o.embedding.len());
         if let Some(real) = lengths(&d.objects)
@@ -399,19 +475,35 @@ impl Operator for SelectNode {
             )));
         }
         let s = select::select(&d.objects, &generated, &self.weights, self.filtering);
-        match s.chosen {
-            Some(k) => ctx.send(
-                "selected",
-                &Selected {
-                    attempt: c.attempt,
-                    matches: s.verdicts[k].matches.clone(),
-                    verdicts: s.verdicts,
-                    chosen: k,
-                    candidates: c,
-                    goal_objects: generated[k].clone(),
-                },
-            ),
-            None => self.resample(ctx, &s.verdicts, c.attempt),
+        match s.picked(self.pick) {
+            Some(k) => {
+                let left = c.of as usize - self.arrived();
+                self.batch.clear();
+                if left > 0 {
+                    self.rest = Some(Rest {
+                        attempt: c.attempt,
+                        of: c.of,
+                        left,
+                    });
+                }
+                ctx.send(
+                    "selected",
+                    &Selected {
+                        attempt: c.attempt,
+                        matches: s.verdicts[k].matches.clone(),
+                        verdicts: s.verdicts,
+                        chosen: k,
+                        candidates: c,
+                        goal_objects: generated[k].clone(),
+                    },
+                )
+            }
+            None if complete => {
+                self.batch.clear();
+                self.resample(ctx, &s.verdicts, c.attempt)
+            }
+            // None of the leading candidates passed: the next may.
+            None => Ok(()),
         }
     }
 }
@@ -559,6 +651,7 @@ fn select_params() -> Vec<dallebot_node::ParamSpec> {
     vec![
         param("variant", Text, Some("dall-e-bot"), "the method, as `layout.mode` (dataflow.yaml says `${layout.mode}`): `nf` takes the first image unfiltered, `ar` does not reject a wrong count"),
         param("attempts", Int, Some("3"), "batches to try before giving up").within(1.0, 100.0),
+        param("pick", Text, Some("best"), "which passing candidate: `best` (highest similarity, once the batch is in) or `first` (the first in batch order, taken as soon as it and those before it are in; `nf` always takes the first)"),
         param("segmenter", Text, Some("classical"), "segmenter of the candidates, as `segment.backend`: `classical`, `onnx` or `fused`"),
         param("model", Text, Some(""), "as `segment.model`: the instance-segmentation model for `onnx`"),
         param_from("noun_weight", Float, MatchWeights::default().noun, "weight of noun agreement in the match score (the embedding's cosine weighs 1)").within(0.0, 100.0),
@@ -590,8 +683,15 @@ fn select_spec() -> OperatorSpec {
                 .text("variant")?
                 .parse()
                 .map_err(|e| param_err("variant", e))?;
+            let filtering = variant.filtering();
+            let pick = match filtering {
+                Filtering::FirstImage => select::Pick::First,
+                _ => p.text("pick")?.parse().map_err(|e| param_err("pick", e))?,
+            };
             Ok(Box::new(SelectNode {
-                filtering: variant.filtering(),
+                filtering,
+                pick,
+                rest: None,
                 attempts: p.i64("attempts")?.max(1) as u32,
                 history: Vec::new(),
                 batch: Vec::new(),
