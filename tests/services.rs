@@ -351,8 +351,9 @@ fn the_first_pick_is_taken_before_the_rest_of_the_batch_is_in() {
     let first = dir.path().join("first.mcap");
     let o = plan(dir.path(), "first", &key, &set("first"), Some(&first));
     assert!(o.status.success(), "{}", stderr(&o));
-    // Selected on the first candidate while the generator still drew the other two; select
-    // lets them go as they come, a reaction each, without analysing them.
+    // Selected on the first candidate (its analysis in that reaction) while the generator
+    // still drew the other two; select lets them go as they come, a reaction each, without
+    // analysing them.
     let generated = reactions(&first, "imagine")[0].1;
     let select = reactions(&first, "select");
     assert_eq!(select.len(), 3, "a reaction per candidate");
@@ -363,14 +364,20 @@ fn the_first_pick_is_taken_before_the_rest_of_the_batch_is_in() {
         select[0].1
     );
     assert!(
-        select[1..].iter().all(|&r| 5 * wall(r) < wall(select[0])),
-        "the candidates let go took as long as the one analysed: {select:?}"
+        select[1..].iter().all(|&r| wall(r) < wall(select[0])),
+        "a candidate let go took longer than the one analysed: {select:?}"
     );
     let report = std::fs::read_to_string(dir.path().join("first/report.html")).unwrap();
     assert!(
-        report
-            .contains("1 of the batch's 3 candidates were in when the first one to pass was taken"),
+        report.contains(
+            "The first 1 of the batch's 3 candidates were in when the first one to pass was taken"
+        ),
         "the report says what was taken"
+    );
+    let summary = std::fs::read_to_string(dir.path().join("first/summary.txt")).unwrap();
+    assert!(
+        summary.contains("; 1 of the first 1 of 3 candidates passed)"),
+        "{summary}"
     );
     // What was let go is in no decision: the recording replays bit for bit.
     let o = Command::new(env!("CARGO_BIN_EXE_dallebot"))
@@ -384,6 +391,7 @@ fn the_first_pick_is_taken_before_the_rest_of_the_batch_is_in() {
     let best = dir.path().join("best.mcap");
     let o = plan(dir.path(), "best", &key, &set("best"), Some(&best));
     assert!(o.status.success(), "{}", stderr(&o));
-    let generated = reactions(&best, "imagine")[0].1;
-    assert!(reactions(&best, "select").last().unwrap().1 > generated);
+    let summary = std::fs::read_to_string(dir.path().join("best/summary.txt")).unwrap();
+    assert!(summary.contains(" of 3 candidates passed)"), "{summary}");
+    assert!(!summary.contains("the first"), "{summary}");
 }

@@ -165,7 +165,8 @@ pub struct Selected {
     pub attempt: u32,
     pub verdicts: Vec<Verdict>,
     pub chosen: usize,
-    /// The whole batch the verdicts are about.
+    /// The candidates the verdicts are about: the whole batch, or (when the first passing
+    /// one was taken before the batch was in) its leading candidates.
     pub candidates: Candidates,
     pub goal_objects: Vec<Seen>,
     /// For each real object, its generated match.

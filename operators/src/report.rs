@@ -231,7 +231,6 @@ struct Pictures {
 /// Draws and encodes the [`Pictures`] at once, on the cores: the report is the run's last
 /// step, so its time is the user's wait.
 fn pictures(p: &Parts) -> Pictures {
-    let panicked = "drawing a report picture panicked";
     std::thread::scope(|s| {
         let initial = s.spawn(|| png(&p.initial));
         let planned = s.spawn(|| png(&render_arrangement(&p.initial, &p.described, &p.layout)));
@@ -241,8 +240,12 @@ fn pictures(p: &Parts) -> Pictures {
             &executed_layout(p),
         ));
         Pictures {
-            initial: initial.join().expect(panicked),
-            planned: planned.join().expect(panicked),
+            initial: initial
+                .join()
+                .unwrap_or_else(|e| std::panic::resume_unwind(e)),
+            planned: planned
+                .join()
+                .unwrap_or_else(|e| std::panic::resume_unwind(e)),
             arranged,
         }
     })
@@ -371,7 +374,7 @@ fn candidates_html(p: &Parts, s: &mut String) {
     if c.images.len() < c.of as usize {
         let _ = write!(
             s,
-            "<p>{} of the batch's {} candidates were in when the first one to pass was taken (<code>select.pick=first</code>, or <code>nf</code>); the rest were not waited for.</p>",
+            "<p>The first {} of the batch's {} candidates were in when the first one to pass was taken (<code>select.pick=first</code>, or <code>nf</code>); the rest were not waited for.</p>",
             c.images.len(),
             c.of
         );
@@ -512,7 +515,10 @@ pub fn summary(p: &Parts) -> String {
             .iter()
             .filter(|v| v.rejected.is_none())
             .count(),
-        p.selected.verdicts.len()
+        match (p.selected.verdicts.len(), p.selected.candidates.of as usize) {
+            (seen, of) if seen < of => format!("the first {seen} of {of}"),
+            (seen, _) => seen.to_string(),
+        }
     );
     for o in &p.plan.objects {
         let (i, g) = (o.initial_world, o.goal_world);

@@ -1,4 +1,5 @@
-//! Goal generation and selection: imagine a batch, select the best candidate or ask again [III-C, III-D].
+//! Goal generation and selection: imagine a batch, select the best candidate (or the first
+//! that passes) or ask again [III-C, III-D].
 
 use super::{describer, failed, list, param, param_err, param_from, read_rgb, segmenter};
 use crate::describe::Describer;
@@ -301,11 +302,11 @@ impl Analysis {
     }
 }
 
-/// The candidates of a settled batch that are still to come.
+/// A batch settled before all of it came, and the candidates of it that did.
 struct Rest {
     attempt: u32,
     of: u32,
-    left: usize,
+    came: Vec<std::ops::Range<usize>>,
 }
 
 /// Candidates in batch order from the batch's first, with each one's objects.
@@ -377,11 +378,12 @@ impl SelectNode {
             seen: Vec::new(),
         };
         self.batch.push((c, analysis));
-        Ok(self.arrived() == of)
-    }
-
-    fn arrived(&self) -> usize {
-        self.batch.iter().map(|(c, _)| c.images.len()).sum()
+        Ok(self
+            .batch
+            .iter()
+            .map(|(c, _)| c.images.len())
+            .sum::<usize>()
+            == of)
     }
 
     /// The batch's candidates in so far without a gap from its first (all of them once the
@@ -426,24 +428,45 @@ impl SelectNode {
         let Some(rest) = self.rest.as_mut() else {
             return Ok(false);
         };
-        if rest.attempt != c.attempt || rest.of != c.of || c.images.len() > rest.left {
+        let mine = range(c);
+        if rest.attempt != c.attempt
+            || rest.of != c.of
+            || mine.is_empty()
+            || mine.end > c.of as usize
+            || rest
+                .came
+                .iter()
+                .any(|r| r.start < mine.end && mine.start < r.end)
+        {
             return Err(failed(format!(
-                "candidates {}..{} of batch {} (of {}) arrived while {} candidates of batch {} (of {}) were still to come",
-                c.first,
-                c.first as usize + c.images.len(),
-                c.attempt,
-                c.of,
-                rest.left,
-                rest.attempt,
-                rest.of
+                "candidates {}..{} of batch {} (of {}) arrived while the rest of batch {} (of {}) was still to come, or arrived before",
+                mine.start, mine.end, c.attempt, c.of, rest.attempt, rest.of
             )));
         }
-        rest.left -= c.images.len();
-        if rest.left == 0 {
+        rest.came.push(mine);
+        if rest.came.iter().map(|r| r.len()).sum::<usize>() == rest.of as usize {
             self.rest = None;
         }
         Ok(true)
     }
+
+    /// How many candidates from the batch's first are in without a gap.
+    fn leading_end(&self) -> usize {
+        without_gap(self.batch.iter().map(|(c, _)| range(c)).collect())
+    }
+}
+
+/// The end of the run of `ranges` that starts at 0 and has no gap.
+fn without_gap(mut ranges: Vec<std::ops::Range<usize>>) -> usize {
+    ranges.sort_by_key(|r| r.start);
+    let mut end = 0;
+    for r in ranges {
+        if r.start != end {
+            break;
+        }
+        end = r.end;
+    }
+    end
 }
 
 impl Operator for SelectNode {
@@ -454,11 +477,11 @@ impl Operator for SelectNode {
         }
         let d: Described = ctx.require("described")?;
         let initial = frame_rgb(&ctx.require::<Frame>("rgb")?).map_err(failed)?;
+        let leading = self.leading_end();
         let complete = self.arrive(c, &d, &initial)?;
-        // The best needs the whole batch; the first may be among those in so far.
-        if !complete
-            && (self.pick == select::Pick::Best || !self.batch.iter().any(|(c, _)| c.first == 0))
-        {
+        // The best needs the whole batch; the first may be among the leading candidates, if
+        // this part added to them.
+        if !complete && (self.pick == select::Pick::Best || self.leading_end() == leading) {
             return Ok(());
         }
         let (c, generated) = self.leading()?;
@@ -477,15 +500,14 @@ impl Operator for SelectNode {
         let s = select::select(&d.objects, &generated, &self.weights, self.filtering);
         match s.picked(self.pick) {
             Some(k) => {
-                let left = c.of as usize - self.arrived();
-                self.batch.clear();
-                if left > 0 {
+                if !complete {
                     self.rest = Some(Rest {
                         attempt: c.attempt,
                         of: c.of,
-                        left,
+                        came: self.batch.iter().map(|(c, _)| range(c)).collect(),
                     });
                 }
+                self.batch.clear();
                 ctx.send(
                     "selected",
                     &Selected {
@@ -666,7 +688,7 @@ fn select_params() -> Vec<dallebot_node::ParamSpec> {
 fn select_spec() -> OperatorSpec {
     OperatorSpec {
         name: "select",
-        summary: "filters candidates, matches objects (cosine + Hungarian), keeps the best; asks for another batch if none passes",
+        summary: "filters candidates, matches objects (cosine + Hungarian), keeps the best (or, with pick=first, the first that passes); asks for another batch if none passes",
         inputs: vec![
             PortSpec::of::<Candidates>("candidates").streamed(),
             PortSpec::of::<Described>("described"),
@@ -684,9 +706,11 @@ fn select_spec() -> OperatorSpec {
                 .parse()
                 .map_err(|e| param_err("variant", e))?;
             let filtering = variant.filtering();
+            let pick: select::Pick = p.text("pick")?.parse().map_err(|e| param_err("pick", e))?;
+            // `nf` takes the first candidate whatever it shows: it is known once that is in.
             let pick = match filtering {
                 Filtering::FirstImage => select::Pick::First,
-                _ => p.text("pick")?.parse().map_err(|e| param_err("pick", e))?,
+                _ => pick,
             };
             Ok(Box::new(SelectNode {
                 filtering,
@@ -711,5 +735,18 @@ fn select_spec() -> OperatorSpec {
                 },
             }))
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::without_gap;
+
+    #[test]
+    fn the_leading_candidates_end_at_the_first_gap() {
+        assert_eq!(without_gap(vec![]), 0);
+        assert_eq!(without_gap(vec![1..2, 3..4]), 0);
+        assert_eq!(without_gap(vec![0..1, 2..4]), 1);
+        assert_eq!(without_gap(vec![2..4, 0..1, 1..2]), 4);
     }
 }
