@@ -20,11 +20,10 @@ use crate::segment::{Segment, Segmentation};
 use crate::segmenter::{SegmentError, Segmenter};
 use dallebot_types::Mask;
 use image::RgbImage;
-use std::sync::Mutex;
 
 #[derive(Debug)]
 pub struct InstanceNet {
-    model: Mutex<Model>,
+    model: Model,
     /// The input's fixed (width, height), when the manifest fixes it.
     size: Option<(u32, u32)>,
     pub min_score: f32,
@@ -51,7 +50,7 @@ impl InstanceNet {
             _ => None,
         };
         Ok(InstanceNet {
-            model: Mutex::new(model),
+            model,
             size,
             min_score: 0.5,
         })
@@ -113,7 +112,7 @@ impl Segmenter for InstanceNet {
             [1.0; 3],
             &mut input,
         );
-        let mut model = self.model.lock().unwrap_or_else(|p| p.into_inner());
+        let model = &self.model;
         let shape = [1, 3, ih as usize, iw as usize];
         let raw = model
             .run(&input, &shape, |outputs| {

@@ -1,12 +1,13 @@
 //! ONNX Runtime, loaded at run time: where its library is, one environment per process, and
-//! a session per model whose inputs and outputs are checked against the manifest's contract
-//! before it runs anything.
+//! one session per model and process whose inputs and outputs are checked against the
+//! manifest's contract before it runs anything.
 
 use crate::models::{Dtype, Entry, Models, ModelsError, Port};
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
-use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock, Weak};
 
 /// The ONNX Runtime version tools/setup installs (the `ort` crate needs at least 1.31).
 pub const RUNTIME_VERSION: &str = "1.32.0";
@@ -88,7 +89,7 @@ fn environment() -> Result<&'static ort::environment::Environment, OnnxError> {
 }
 
 /// How a session uses the CPU (by default: a thread per core, no spinning).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Threads {
     /// Threads inside one operator (0: ONNX Runtime's default, one per core).
     pub intra: usize,
@@ -101,7 +102,25 @@ pub struct Threads {
 pub struct Model {
     pub entry: Entry,
     pub path: PathBuf,
-    session: Session,
+    session: Arc<Mutex<Session>>,
+}
+
+/// What a session was made from: the model file, the digest it was verified against, and
+/// how it uses the CPU.
+type SessionKey = (PathBuf, String, Threads);
+
+/// The sessions alive in this process. A model loaded again while one of its sessions lives
+/// (the same network behind `describe`, `select` and `pose`) shares it rather than hashing
+/// the file and building a session again; a session no node holds any more is dropped.
+fn live_sessions() -> MutexGuard<'static, HashMap<SessionKey, Weak<Mutex<Session>>>> {
+    static LIVE: OnceLock<Mutex<HashMap<SessionKey, Weak<Mutex<Session>>>>> = OnceLock::new();
+    LIVE.get_or_init(Default::default)
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+}
+
+fn lock(session: &Mutex<Session>) -> MutexGuard<'_, Session> {
+    session.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl std::fmt::Debug for Model {
@@ -113,38 +132,43 @@ impl std::fmt::Debug for Model {
 }
 
 impl Model {
-    /// Loads model `name` of `models`: its file verified by sha256, then its session, then
-    /// its inputs and outputs compared with the manifest.
+    /// Loads model `name` of `models`: its file verified by sha256, then its session (or the
+    /// live one of the same file, digest and threads), then its inputs and outputs compared
+    /// with the manifest.
     pub fn load(models: &Models, name: &str, threads: Threads) -> Result<Model, OnnxError> {
         let entry = models.entry(name)?.clone();
-        let path = models.verified(&entry)?;
-        let env = environment()?;
-        let load = |reason: String| OnnxError::Load {
-            name: entry.name.clone(),
-            path: path.clone(),
-            reason,
+        let path = models.dir.join(&entry.file);
+        let key = (
+            std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone()),
+            entry.sha256.to_ascii_lowercase(),
+            threads,
+        );
+        // Held while a session is built, so that two nodes loading one model build it once.
+        let mut live = live_sessions();
+        live.retain(|_, session| session.strong_count() > 0);
+        let session = match live.get(&key).and_then(Weak::upgrade) {
+            // Its file was verified against this digest when the session was built.
+            Some(session) => session,
+            None => {
+                let verified = models.verified(&entry)?;
+                let session = Arc::new(Mutex::new(build_session(&entry, &verified, threads)?));
+                live.insert(key, Arc::downgrade(&session));
+                session
+            }
         };
-        let session = Session::builder(env)
-            .map_err(|e| load(e.to_string()))?
-            .with_intra_threads(threads.intra)
-            .map_err(|e| load(e.to_string()))?
-            .with_intra_op_spinning(threads.spinning)
-            .map_err(|e| load(e.to_string()))?
-            .with_inter_op_spinning(threads.spinning)
-            .map_err(|e| load(e.to_string()))?
-            .commit_from_file(&path)
-            .map_err(|e| load(e.to_string()))?;
+        drop(live);
         let contract = |what: String| OnnxError::Contract {
             name: entry.name.clone(),
             path: path.clone(),
             what,
         };
-        let inputs: Vec<(String, ValueType)> = session
+        let held = lock(&session);
+        let inputs: Vec<(String, ValueType)> = held
             .inputs()
             .iter()
             .map(|o| (o.name().to_owned(), o.dtype().clone()))
             .collect();
-        let outputs: Vec<(String, ValueType)> = session
+        let outputs: Vec<(String, ValueType)> = held
             .outputs()
             .iter()
             .map(|o| (o.name().to_owned(), o.dtype().clone()))
@@ -158,11 +182,17 @@ impl Model {
         }
         check_ports("input", &entry.inputs, &inputs).map_err(contract)?;
         check_ports("output", &entry.outputs, &outputs).map_err(contract)?;
+        drop(held);
         Ok(Model {
             entry,
             path,
             session,
         })
+    }
+
+    /// Whether `other` runs on this model's session (both loaded while it lived).
+    pub fn shares_session_with(&self, other: &Model) -> bool {
+        Arc::ptr_eq(&self.session, &other.session)
     }
 
     /// The error of a model that does not keep what its loader needs of it.
@@ -177,7 +207,7 @@ impl Model {
     /// Runs the model on one f32 input of `shape`, and hands every output the contract names
     /// (in its order) to `take` as (shape, data).
     pub fn run<R>(
-        &mut self,
+        &self,
         input: &[f32],
         shape: &[usize],
         take: impl FnOnce(&[(Vec<i64>, &[f32])]) -> R,
@@ -197,8 +227,8 @@ impl Model {
         let tensor =
             TensorRef::from_array_view((shape.to_vec(), input)).map_err(|e| fail(e.to_string()))?;
         let input_name = self.entry.inputs[0].name.clone();
-        let outputs = self
-            .session
+        let mut session = lock(&self.session);
+        let outputs = session
             .run(ort::inputs![input_name.as_str() => tensor])
             .map_err(|e| fail(e.to_string()))?;
         let mut taken = Vec::with_capacity(self.entry.outputs.len());
@@ -213,6 +243,25 @@ impl Model {
         }
         Ok(take(&taken))
     }
+}
+
+/// A session of the verified file `path` of `entry`.
+fn build_session(entry: &Entry, path: &Path, threads: Threads) -> Result<Session, OnnxError> {
+    let load = |reason: String| OnnxError::Load {
+        name: entry.name.clone(),
+        path: path.to_owned(),
+        reason,
+    };
+    Session::builder(environment()?)
+        .map_err(|e| load(e.to_string()))?
+        .with_intra_threads(threads.intra)
+        .map_err(|e| load(e.to_string()))?
+        .with_intra_op_spinning(threads.spinning)
+        .map_err(|e| load(e.to_string()))?
+        .with_inter_op_spinning(threads.spinning)
+        .map_err(|e| load(e.to_string()))?
+        .commit_from_file(path)
+        .map_err(|e| load(e.to_string()))
 }
 
 /// An image as a model's planar input: resized to `size` (width, height; bilinear), channel

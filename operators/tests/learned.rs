@@ -96,6 +96,37 @@ fn a_model_that_breaks_its_contract_is_refused_naming_what() {
 }
 
 #[test]
+fn a_model_loaded_again_while_it_lives_shares_its_session_and_its_contract_is_checked() {
+    if !runtime() {
+        return;
+    }
+    let models = Models::open(&models_dir()).unwrap();
+    let name = "mobilenet-v2-imagenet";
+    let first = Model::load(&models, name, Threads::default()).unwrap();
+    let again = Model::load(&models, name, Threads::default()).unwrap();
+    assert!(again.shares_session_with(&first));
+    // Another way of using the CPU is another session.
+    let one_thread = Threads {
+        intra: 1,
+        ..Threads::default()
+    };
+    let other = Model::load(&models, name, one_thread).unwrap();
+    assert!(!other.shares_session_with(&first));
+
+    // A manifest whose ports the live session does not have is refused all the same.
+    let mut renamed = Models::open(&models_dir()).unwrap();
+    let entry = renamed
+        .manifest
+        .models
+        .iter_mut()
+        .find(|e| e.name == name)
+        .unwrap();
+    entry.inputs[0].name = "pixels".into();
+    let err = Model::load(&renamed, name, Threads::default()).unwrap_err();
+    assert!(matches!(err, OnnxError::Contract { .. }), "{err}");
+}
+
+#[test]
 fn mobilenet_names_the_coffee_and_embeds_a_mirror_near_itself() {
     use dallebot_operators::describe::cosine;
     use dallebot_operators::embed::MobileNet;
