@@ -112,9 +112,9 @@ impl Segmenter for InstanceNet {
             [1.0; 3],
             &mut input,
         );
-        let model = &self.model;
         let shape = [1, 3, ih as usize, iw as usize];
-        let raw = model
+        let raw = self
+            .model
             .run(&input, &shape, |outputs| {
                 // The masks must be at the input's size: a network that says otherwise is
                 // refused, not indexed past its data.
@@ -128,7 +128,7 @@ impl Segmenter for InstanceNet {
                 }
             })?
             .map_err(|reason| OnnxError::Run {
-                name: model.entry.name.clone(),
+                name: self.model.entry.name.clone(),
                 reason,
             })?;
         let mut taken = vec![false; (w * h) as usize];

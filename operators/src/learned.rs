@@ -18,7 +18,7 @@ use std::sync::Mutex;
 pub const MARGIN: f64 = 0.1;
 
 pub struct LearnedDescriber {
-    // One session, shared by the threads that analyse candidates.
+    // One network with its input buffer, shared by the threads that analyse candidates.
     net: Mutex<MobileNet>,
     /// A user's image encoder, whose embedding replaces MobileNetV2's.
     encoder: Option<Mutex<ImageEncoder>>,

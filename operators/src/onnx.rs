@@ -1,12 +1,13 @@
 //! ONNX Runtime, loaded at run time: where its library is, one environment per process, and
-//! one session per model and process whose inputs and outputs are checked against the
-//! manifest's contract before it runs anything.
+//! one session per model file (digest and threads) shared by the process's nodes while one
+//! of them holds it, whose inputs and outputs are checked against each node's manifest
+//! contract before it runs anything.
 
 use crate::models::{Dtype, Entry, Models, ModelsError, Port};
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock, Weak};
 
 /// The ONNX Runtime version tools/setup installs (the `ort` crate needs at least 1.31).
@@ -102,25 +103,73 @@ pub struct Threads {
 pub struct Model {
     pub entry: Entry,
     pub path: PathBuf,
-    session: Arc<Mutex<Session>>,
+    shared: Arc<Shared>,
+}
+
+/// A session with the ports it was built with, read once so that checking another node's
+/// contract against it does not wait for its inference.
+struct Shared {
+    session: Mutex<Session>,
+    inputs: Vec<(String, ValueType)>,
+    outputs: Vec<(String, ValueType)>,
+}
+
+impl Shared {
+    /// The session of `entry`'s file, verified by sha256 first.
+    fn build(models: &Models, entry: &Entry, threads: Threads) -> Result<Shared, OnnxError> {
+        let path = models.verified(entry)?;
+        let load = |reason: String| OnnxError::Load {
+            name: entry.name.clone(),
+            path: path.clone(),
+            reason,
+        };
+        let session = Session::builder(environment()?)
+            .map_err(|e| load(e.to_string()))?
+            .with_intra_threads(threads.intra)
+            .map_err(|e| load(e.to_string()))?
+            .with_intra_op_spinning(threads.spinning)
+            .map_err(|e| load(e.to_string()))?
+            .with_inter_op_spinning(threads.spinning)
+            .map_err(|e| load(e.to_string()))?
+            .commit_from_file(&path)
+            .map_err(|e| load(e.to_string()))?;
+        let ports = |found: &[ort::value::Outlet]| {
+            found
+                .iter()
+                .map(|o| (o.name().to_owned(), o.dtype().clone()))
+                .collect()
+        };
+        Ok(Shared {
+            inputs: ports(session.inputs()),
+            outputs: ports(session.outputs()),
+            session: Mutex::new(session),
+        })
+    }
 }
 
 /// What a session was made from: the model file, the digest it was verified against, and
 /// how it uses the CPU.
 type SessionKey = (PathBuf, String, Threads);
 
-/// The sessions alive in this process. A model loaded again while one of its sessions lives
+/// Where the session of a key lives while some node holds it.
+type Slot = Arc<Mutex<Weak<Shared>>>;
+
+/// The slot of `key` in the process's sessions. A model loaded again while its session lives
 /// (the same network behind `describe`, `select` and `pose`) shares it rather than hashing
-/// the file and building a session again; a session no node holds any more is dropped.
-fn live_sessions() -> MutexGuard<'static, HashMap<SessionKey, Weak<Mutex<Session>>>> {
-    static LIVE: OnceLock<Mutex<HashMap<SessionKey, Weak<Mutex<Session>>>>> = OnceLock::new();
-    LIVE.get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
+/// the file and building a session again. Each key has a lock of its own: two nodes loading
+/// one model build it once, while other models build beside them.
+fn slot(key: SessionKey) -> Slot {
+    static LIVE: OnceLock<Mutex<HashMap<SessionKey, Slot>>> = OnceLock::new();
+    let mut live = lock(LIVE.get_or_init(Default::default));
+    // Forgets the slots that no load is using and whose session is gone.
+    live.retain(|_, slot| {
+        Arc::strong_count(slot) > 1 || slot.try_lock().is_ok_and(|s| s.strong_count() > 0)
+    });
+    live.entry(key).or_default().clone()
 }
 
-fn lock(session: &Mutex<Session>) -> MutexGuard<'_, Session> {
-    session.lock().unwrap_or_else(|p| p.into_inner())
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl std::fmt::Debug for Model {
@@ -138,41 +187,28 @@ impl Model {
     pub fn load(models: &Models, name: &str, threads: Threads) -> Result<Model, OnnxError> {
         let entry = models.entry(name)?.clone();
         let path = models.dir.join(&entry.file);
-        let key = (
-            std::fs::canonicalize(&path).unwrap_or_else(|_| path.clone()),
-            entry.sha256.to_ascii_lowercase(),
-            threads,
-        );
-        // Held while a session is built, so that two nodes loading one model build it once.
-        let mut live = live_sessions();
-        live.retain(|_, session| session.strong_count() > 0);
-        let session = match live.get(&key).and_then(Weak::upgrade) {
-            // Its file was verified against this digest when the session was built.
-            Some(session) => session,
-            None => {
-                let verified = models.verified(&entry)?;
-                let session = Arc::new(Mutex::new(build_session(&entry, &verified, threads)?));
-                live.insert(key, Arc::downgrade(&session));
-                session
+        let shared = match std::fs::canonicalize(&path) {
+            Ok(file) => {
+                let slot = slot((file, entry.sha256.to_ascii_lowercase(), threads));
+                let mut live = lock(&slot);
+                match live.upgrade() {
+                    // Its file was verified against this digest when the session was built.
+                    Some(shared) => shared,
+                    None => {
+                        let shared = Arc::new(Shared::build(models, &entry, threads)?);
+                        *live = Arc::downgrade(&shared);
+                        shared
+                    }
+                }
             }
+            // Not there: verifying it says so.
+            Err(_) => Arc::new(Shared::build(models, &entry, threads)?),
         };
-        drop(live);
         let contract = |what: String| OnnxError::Contract {
             name: entry.name.clone(),
             path: path.clone(),
             what,
         };
-        let held = lock(&session);
-        let inputs: Vec<(String, ValueType)> = held
-            .inputs()
-            .iter()
-            .map(|o| (o.name().to_owned(), o.dtype().clone()))
-            .collect();
-        let outputs: Vec<(String, ValueType)> = held
-            .outputs()
-            .iter()
-            .map(|o| (o.name().to_owned(), o.dtype().clone()))
-            .collect();
         // `run` feeds one input tensor.
         if entry.inputs.len() != 1 {
             return Err(contract(format!(
@@ -180,19 +216,18 @@ impl Model {
                 entry.inputs.len()
             )));
         }
-        check_ports("input", &entry.inputs, &inputs).map_err(contract)?;
-        check_ports("output", &entry.outputs, &outputs).map_err(contract)?;
-        drop(held);
+        check_ports("input", &entry.inputs, &shared.inputs).map_err(contract)?;
+        check_ports("output", &entry.outputs, &shared.outputs).map_err(contract)?;
         Ok(Model {
             entry,
             path,
-            session,
+            shared,
         })
     }
 
     /// Whether `other` runs on this model's session (both loaded while it lived).
     pub fn shares_session_with(&self, other: &Model) -> bool {
-        Arc::ptr_eq(&self.session, &other.session)
+        Arc::ptr_eq(&self.shared, &other.shared)
     }
 
     /// The error of a model that does not keep what its loader needs of it.
@@ -205,7 +240,9 @@ impl Model {
     }
 
     /// Runs the model on one f32 input of `shape`, and hands every output the contract names
-    /// (in its order) to `take` as (shape, data).
+    /// (in its order) to `take` as (shape, data). `take` runs while the session is locked
+    /// (the outputs borrow it), so other nodes sharing it wait: keep it to reading the
+    /// outputs, and run no model inside it.
     pub fn run<R>(
         &self,
         input: &[f32],
@@ -227,7 +264,7 @@ impl Model {
         let tensor =
             TensorRef::from_array_view((shape.to_vec(), input)).map_err(|e| fail(e.to_string()))?;
         let input_name = self.entry.inputs[0].name.clone();
-        let mut session = lock(&self.session);
+        let mut session = lock(&self.shared.session);
         let outputs = session
             .run(ort::inputs![input_name.as_str() => tensor])
             .map_err(|e| fail(e.to_string()))?;
@@ -243,25 +280,6 @@ impl Model {
         }
         Ok(take(&taken))
     }
-}
-
-/// A session of the verified file `path` of `entry`.
-fn build_session(entry: &Entry, path: &Path, threads: Threads) -> Result<Session, OnnxError> {
-    let load = |reason: String| OnnxError::Load {
-        name: entry.name.clone(),
-        path: path.to_owned(),
-        reason,
-    };
-    Session::builder(environment()?)
-        .map_err(|e| load(e.to_string()))?
-        .with_intra_threads(threads.intra)
-        .map_err(|e| load(e.to_string()))?
-        .with_intra_op_spinning(threads.spinning)
-        .map_err(|e| load(e.to_string()))?
-        .with_inter_op_spinning(threads.spinning)
-        .map_err(|e| load(e.to_string()))?
-        .commit_from_file(path)
-        .map_err(|e| load(e.to_string()))
 }
 
 /// An image as a model's planar input: resized to `size` (width, height; bilinear), channel

@@ -4,7 +4,7 @@
 //! installs the runtime), when a missing runtime fails them.
 
 use dallebot_operators::detect::{self, DetectParams, NanoDet};
-use dallebot_operators::models::Models;
+use dallebot_operators::models::{Models, ModelsError};
 use dallebot_operators::onnx::{Model, OnnxError, Threads};
 use std::path::{Path, PathBuf};
 
@@ -124,6 +124,44 @@ fn a_model_loaded_again_while_it_lives_shares_its_session_and_its_contract_is_ch
     entry.inputs[0].name = "pixels".into();
     let err = Model::load(&renamed, name, Threads::default()).unwrap_err();
     assert!(matches!(err, OnnxError::Contract { .. }), "{err}");
+
+    // Two nodes loading one model at once build one session.
+    let two_threads = Threads {
+        intra: 2,
+        ..Threads::default()
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let load = || s.spawn(|| Model::load(&models, name, two_threads).unwrap());
+        let (a, b) = (load(), load());
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    assert!(a.shares_session_with(&b));
+
+    // Once no node holds its session, the file is verified again: altered, it is refused.
+    let dir = tempfile::tempdir().unwrap();
+    let entry = models.entry(name).unwrap();
+    std::fs::create_dir_all(dir.path().join("embedder")).unwrap();
+    std::fs::copy(
+        models.verified(entry).unwrap(),
+        dir.path().join(&entry.file),
+    )
+    .unwrap();
+    std::fs::copy(
+        models_dir().join("models.json"),
+        dir.path().join("models.json"),
+    )
+    .unwrap();
+    let copied = Models::open(dir.path()).unwrap();
+    drop(Model::load(&copied, name, Threads::default()).unwrap());
+    let mut bytes = std::fs::read(dir.path().join(&entry.file)).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(dir.path().join(&entry.file), bytes).unwrap();
+    let err = Model::load(&copied, name, Threads::default()).unwrap_err();
+    assert!(
+        matches!(err, OnnxError::Models(ModelsError::Altered { .. })),
+        "{err}"
+    );
 }
 
 #[test]

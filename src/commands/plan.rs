@@ -61,23 +61,33 @@ const LEARNED: [&str; 5] = [
     "pose.flips=features",
 ];
 
+/// The learned backends [`perception`] loaded to see that they can. They are kept until the
+/// run is over, so that its nodes share their sessions instead of loading the models again.
+type Probed = Option<(
+    std::sync::Arc<dyn dallebot_operators::segmenter::Segmenter>,
+    std::sync::Arc<dyn dallebot_operators::describe::Describer>,
+)>;
+
 /// The overrides of the chosen perception, saying on stderr which it is and why.
-fn perception(choice: Perception) -> Result<Vec<String>> {
+fn perception(choice: Perception) -> Result<(Vec<String>, Probed)> {
     use dallebot_operators::nodes::{describer_for, segmenter_for};
     if choice == Perception::Classical {
         eprintln!("perception: classical (as asked)");
-        return Ok(Vec::new());
+        return Ok((Vec::new(), None));
     }
-    let ready = segmenter_for("fused", "").and_then(|_| describer_for("onnx", "").map(|_| ()));
+    let ready = segmenter_for("fused", "").and_then(|s| describer_for("onnx", "").map(|d| (s, d)));
     match (ready, choice) {
-        (Ok(()), _) => {
+        (Ok(loaded), _) => {
             eprintln!("perception: learned (NanoDet-m fused with the table model, MobileNetV2)");
-            Ok(LEARNED.iter().map(|s| s.to_string()).collect())
+            Ok((
+                LEARNED.iter().map(|s| s.to_string()).collect(),
+                Some(loaded),
+            ))
         }
         (Err(e), Perception::Learned) => anyhow::bail!("--perception learned: {e}"),
         (Err(e), _) => {
             eprintln!("perception: classical, since the learned one cannot load: {e}");
-            Ok(Vec::new())
+            Ok((Vec::new(), None))
         }
     }
 }
@@ -99,7 +109,8 @@ pub fn plan(args: PlanArgs) -> Result<()> {
 /// own `--set`s; `collect` keeps every message in the report.
 pub(super) fn embedded(args: &PlanArgs, extra: &[String], collect: bool) -> Result<RunReport> {
     let mut all = plan_overrides(args)?;
-    all.extend(perception(args.perception)?);
+    let (learned, _probed) = perception(args.perception)?;
+    all.extend(learned);
     if args.no_cache {
         all.push("imagine.cache=none".to_owned());
     }
